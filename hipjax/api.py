@@ -1,0 +1,143 @@
+"""predict(): DataFrame of subjects in, DataFrame of peak forces out."""
+
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from hipjax import frame as _frame
+from hipjax import model, params as _params, tissue
+from hipjax.subjects import Subjects, resolve
+
+GRADIENT_COLUMNS = ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
+                    "tissue_damping_N_s_per_m", "tissue_thickness_m",
+                    "floor_stiffness_N_per_m")
+
+
+class PeakNotReachedWarning(UserWarning):
+    """The end time came before some subject's force had peaked."""
+
+
+def _dtype(name):
+    if name not in ("float64", "float32"):
+        raise ValueError(f"dtype '{name}' must be 'float64' or 'float32'")
+    return jnp.float64 if name == "float64" else jnp.float32
+
+
+def prepare(frame, *, parameter_set=None, source="input", allowed=()):
+    """Validate and resolve a frame: (model inputs, Subjects, floor names, flags)."""
+    params = parameter_set if isinstance(parameter_set, _params.ParameterSet) else \
+        _params.load(parameter_set or _params.DEFAULT_SET)
+    subjects, floors, flags = _frame.to_subjects(frame, params, source=source,
+                                                 allowed=allowed)
+    inputs = resolve(Subjects(*map(jnp.asarray, subjects)), params)
+    return inputs, subjects, floors, flags, params
+
+
+def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=False,
+            parameter_set=None, t_end=None, spring="smooth", spring_law="nested",
+            source="input", allowed_columns=()):
+    """Peak hip force of every subject of `frame`, in one compiled call.
+
+    Main arguments:
+        frame: a DataFrame with one row per subject. Required columns `sex`
+            (M/F), `height_m`, `mass_kg`; optional `fall`, `drop_height_m`,
+            `velocity_m_s`, `effective_mass_kg`, `floor`, the floor and tissue
+            columns of hipjax.frame.INPUT_COLUMNS. An empty cell means: use the
+            model.
+
+    Other arguments (keyword only):
+        dt: time step in s (default hipjax.model.DEFAULT_DT_S).
+        scheme: "monolithic" (default) or "partitioned" (the paper's order).
+        dtype: "float64" (default) or "float32".
+        gradients: add d_peak_d_<name> columns (exact, forward-mode autodiff of
+            the discrete model; floor stiffness only on compliant floors, at
+            fixed floor damping ratio).
+        parameter_set: a name from data/parameters.csv or a ParameterSet.
+        t_end: end time in s (default: from a bound past maximum compression).
+        spring: "smooth" (softplus, default) or "exact" (piecewise).
+        spring_law: "nested" (continuous force, default) or "stage" (stage
+            stiffness times compression, the paper's Eq. (6) reading).
+
+    Returns:
+        The input columns plus the values actually used, `peak_force_N`,
+        `time_to_peak_s`, `max_compression_m`, `peak_reached` and `warnings`.
+
+    Raises:
+        hipjax.InputError: bad input, naming the row, the column and the range.
+    """
+    if not isinstance(frame, pd.DataFrame):
+        raise TypeError(f"frame must be a pandas DataFrame, not {type(frame).__name__}")
+    inputs, subjects, floors, flags, params = prepare(
+        frame, parameter_set=parameter_set, source=source, allowed=allowed_columns)
+    inputs = model.cast(inputs, _dtype(dtype))
+    cfg = model.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
+                       spring_law=spring_law)
+    res = model.simulate_batch(inputs, cfg)
+    if t_end is None and not bool(np.all(res.peak_reached)):
+        cfg = cfg._replace(n_steps=2 * cfg.n_steps)
+        res = model.simulate_batch(inputs, cfg)
+    reached = np.asarray(res.peak_reached)
+    if not reached.all():
+        rows = (np.flatnonzero(~reached) + 1).tolist()
+        warnings.warn(f"end time {cfg.n_steps * cfg.dt:.3f} s came before the peak of "
+                      f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}; pass a larger "
+                      "t_end", PeakNotReachedWarning, stacklevel=2)
+        for i in np.flatnonzero(~reached):
+            flags[i].append("peak not reached")
+
+    out = frame.copy()
+    bmi = subjects.mass_kg / subjects.height_m**2
+    out["floor"] = floors
+    out["bmi_kg_per_m2"] = bmi
+    out["effective_mass_kg"] = np.asarray(inputs.effective_mass_kg, float)
+    out["velocity_m_s"] = np.asarray(inputs.velocity_m_s, float)
+    out["tissue_stiffness_N_per_m"] = np.asarray(inputs.stiffness_N_per_m, float)
+    out["tissue_thickness_m"] = np.asarray(inputs.thickness_m, float)
+    out["tissue_damping_N_s_per_m"] = np.asarray(inputs.damping_N_s_per_m, float)
+    out["tissue_stiffness_factor"] = subjects.tissue_stiffness_factor
+    out["third_stage_factor"] = np.asarray(inputs.stage3_factor, float)
+    rigid = subjects.floor_rigid
+    nan = np.full(len(out), np.nan)
+    out["floor_stiffness_N_per_m"] = np.where(rigid, np.inf, subjects.floor_stiffness_N_per_m)
+    out["floor_thickness_m"] = np.where(rigid, nan, subjects.floor_thickness_m)
+    out["floor_mass_kg"] = np.where(rigid, nan, np.asarray(inputs.floor_mass_kg, float))
+    out["floor_damping_ratio"] = np.where(rigid, nan, subjects.floor_damping_ratio)
+    out["parameter_set"] = params.name
+    out["damping_class"] = [
+        "given" if subjects.has_tissue_damping[i] else params.class_label(subjects.sex[i], bmi[i])
+        for i in range(len(out))]
+    out["peak_force_N"] = np.asarray(res.peak_force_N, float)
+    out["time_to_peak_s"] = np.asarray(res.time_to_peak_s, float)
+    out["max_compression_m"] = np.asarray(res.max_compression_m, float)
+    out["peak_reached"] = reached
+    if gradients:
+        grads = np.asarray(model.peak_gradients(inputs, cfg), float)
+        for j, name in enumerate(GRADIENT_COLUMNS):
+            column = grads[:, j]
+            if name == "floor_stiffness_N_per_m":
+                column = np.where(rigid, np.nan, column)
+            out[f"d_peak_d_{name}"] = column
+    out["warnings"] = ["; ".join(f) for f in flags]
+    return out
+
+
+def trajectory(frame, *, dt=None, t_end=None, scheme="monolithic", parameter_set=None,
+               spring="smooth"):
+    """Force-time curves of the subjects of `frame`: a long DataFrame with
+    columns row, time_s, force_N, compression_m, hip_displacement_m and
+    floor_displacement_m."""
+    inputs, *_ = prepare(frame, parameter_set=parameter_set)
+    cfg = model.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
+                       trajectory=True)
+    traj = model.simulate_batch(inputs, cfg).trajectory
+    parts = []
+    for i in range(len(frame)):
+        part = pd.DataFrame({k: np.asarray(v[i], float) for k, v in traj.items()})
+        part.insert(0, "row", i)
+        parts.append(part)
+    return pd.concat(parts, ignore_index=True)
+
+
+

@@ -1,0 +1,125 @@
+"""Loading the CSV files of data/ with validation.
+
+Every data file has `source`, `location`, `doi` and `obtained` columns; a bad
+entry raises InputError naming the file, the row (1-based, header excluded)
+and the column.
+"""
+
+import importlib.resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hipjax.errors import InputError
+
+OBTAINED = {"reported", "digitised", "derived", "recovered-by-fit"}
+PROVENANCE = ("source", "location", "doi", "obtained")
+
+
+def data_dir() -> Path:
+    """The data folder: inside the installed package, else the source tree's."""
+    packaged = importlib.resources.files("hipjax") / "data"
+    if packaged.is_dir():
+        return Path(str(packaged))
+    return Path(__file__).resolve().parent.parent / "data"
+
+
+def read_csv(path, *, required, numeric=(), positive=(), provenance=True):
+    """Read a CSV and check columns, numbers and provenance, row by row."""
+    path = Path(path)
+    try:
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except FileNotFoundError:
+        raise InputError("file not found", source=path) from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as err:
+        raise InputError(f"not a readable CSV ({err})", source=path) from None
+    needed = list(required) + (list(PROVENANCE) if provenance else [])
+    missing = [c for c in needed if c not in frame.columns]
+    if missing:
+        raise InputError(f"missing column(s) {missing}", source=path)
+    out = frame.copy()
+    for column in numeric:
+        if column not in frame.columns:
+            continue
+        values = []
+        for i, text in enumerate(frame[column], start=1):
+            text = text.strip()
+            if text == "":
+                values.append(np.nan)
+                continue
+            try:
+                value = float(text)
+            except ValueError:
+                raise InputError(f"'{text}' is not a number", source=path, row=i,
+                                 column=column) from None
+            if not np.isfinite(value):
+                raise InputError(f"'{text}' is not a finite number", source=path,
+                                 row=i, column=column)
+            if column in positive and value <= 0:
+                raise InputError(f"{value} must be > 0", source=path, row=i, column=column)
+            values.append(value)
+        out[column] = np.array(values, dtype=float)
+    if provenance:
+        for i, (src, how) in enumerate(zip(frame["source"], frame["obtained"]), start=1):
+            if not src.strip():
+                raise InputError("every number needs its source", source=path, row=i,
+                                 column="source")
+            if how not in OBTAINED:
+                raise InputError(f"'{how}' is not one of {sorted(OBTAINED)}", source=path,
+                                 row=i, column="obtained")
+    return out
+
+
+def load_parameters(path=None):
+    return read_csv(path or data_dir() / "parameters.csv",
+                    required=("parameter_set", "name", "sex", "value", "unit"),
+                    numeric=("value",))
+
+
+def load_floors(path=None):
+    floors = read_csv(path or data_dir() / "floors.csv",
+                      required=("floor", "thickness_m", "stiffness_N_per_m"),
+                      numeric=("thickness_m", "stiffness_N_per_m"),
+                      positive=("thickness_m", "stiffness_N_per_m"))
+    for i, row in enumerate(floors.itertuples(), start=1):
+        if row.floor != "rigid" and (np.isnan(row.thickness_m) or np.isnan(row.stiffness_N_per_m)):
+            raise InputError("a compliant floor needs thickness_m and stiffness_N_per_m",
+                             source=path or "floors.csv", row=i)
+    return floors
+
+
+def load_damping(path=None):
+    """The recovered damping table, or None when the file does not exist."""
+    path = Path(path) if path else data_dir() / "damping_recovered.csv"
+    if not path.exists():
+        return None
+    table = read_csv(path, required=("sex", "bmi_class", "bmi_low", "bmi_high",
+                                     "damping_N_s_per_m"),
+                     numeric=("bmi_low", "bmi_high", "damping_N_s_per_m", "ci95_low",
+                              "ci95_high"),
+                     positive=("damping_N_s_per_m",))
+    for i, sex in enumerate(table["sex"], start=1):
+        if sex not in ("F", "M"):
+            raise InputError(f"sex '{sex}' must be F or M", source=path, row=i, column="sex")
+    return table
+
+
+def load_table3(path=None):
+    return read_csv(path or data_dir() / "table3_cases.csv",
+                    required=("case_id", "case", "study", "sex", "height_m", "mass_kg",
+                              "fall", "paper_model_peak_N"),
+                    numeric=("height_m", "mass_kg", "drop_height_m", "velocity_m_s",
+                             "effective_mass_kg", "tissue_stiffness_factor",
+                             "experiment_peak_N", "experiment_low_N", "experiment_high_N",
+                             "experiment_sd_N", "paper_model_peak_N", "paper_error_pct"),
+                    positive=("height_m", "mass_kg", "paper_model_peak_N"))
+
+
+def load_table4(path=None):
+    return read_csv(path or data_dir() / "table4_attenuation.csv",
+                    required=("floor", "paper_attenuation_pct",
+                              "experiment_attenuation_low_pct",
+                              "experiment_attenuation_high_pct"),
+                    numeric=("paper_attenuation_pct", "experiment_attenuation_low_pct",
+                             "experiment_attenuation_high_pct"))

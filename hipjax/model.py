@@ -1,0 +1,90 @@
+"""Batched simulation: one compiled, vmapped call for a whole batch of subjects.
+
+Defaults (time step, smoothing width, Newton iterations) come from the
+convergence study in benchmarks/convergence.py; its numbers are in the README.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hipjax.newmark import SCHEMES, ModelInputs, StepConfig, simulate
+
+DEFAULT_DT_S = 5e-5
+DEFAULT_NEWTON_ITERATIONS = 2
+DEFAULT_WIDTH_M = 1e-5
+END_TIME_SAFETY = 1.25
+STEP_BUCKET = 256  # n_steps is rounded up to a multiple of this: fewer recompiles
+GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
+                   "damping_N_s_per_m", "thickness_m", "floor_stiffness_N_per_m")
+
+_batched = jax.jit(jax.vmap(simulate, in_axes=(0, None)), static_argnums=1)
+
+
+def _peak_of(theta, p, cfg):
+    p = p._replace(**{name: theta[i] for i, name in enumerate(GRADIENT_FIELDS)})
+    return simulate(p, cfg).peak_force_N
+
+
+_batched_gradient = jax.jit(jax.vmap(jax.jacfwd(_peak_of), in_axes=(0, 0, None)),
+                            static_argnums=2)
+
+
+def end_time_s(inputs: ModelInputs) -> float:
+    """An end time past every subject's maximum compression.
+
+    The bound is the time of maximum compression of the undamped linear system
+    with gravity, t = (pi - atan(v w / g)) / w, w^2 = k_series / m, using the
+    initial (softest) tissue stiffness in series with the floor; stiffening and
+    damping both make the real maximum come earlier. A safety factor covers the
+    floor's own dynamics, and `peak_reached` checks the outcome.
+    """
+    k = np.asarray(inputs.stiffness_N_per_m, float)
+    k_f = np.asarray(inputs.floor_stiffness_N_per_m, float)
+    rigid = np.asarray(inputs.rigid, bool)
+    k_series = np.where(rigid, k, k * k_f / (k + k_f))
+    m = np.asarray(inputs.effective_mass_kg, float)
+    v = np.asarray(inputs.velocity_m_s, float)
+    g = np.asarray(inputs.gravity_m_s2, float)
+    w = np.sqrt(k_series / m)
+    t = (np.pi - np.arctan(v * w / g)) / w
+    return END_TIME_SAFETY * float(np.max(t))
+
+
+def config(inputs, *, dt=None, t_end=None, scheme="monolithic", newton_iterations=None,
+           width_m=DEFAULT_WIDTH_M, spring="smooth", spring_law="nested",
+           trajectory=False) -> StepConfig:
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme '{scheme}' must be one of {list(SCHEMES)}")
+    if spring not in ("smooth", "exact"):
+        raise ValueError(f"spring '{spring}' must be 'smooth' or 'exact'")
+    if spring_law not in ("nested", "stage"):
+        raise ValueError(f"spring_law '{spring_law}' must be 'nested' or 'stage'")
+    dt = DEFAULT_DT_S if dt is None else float(dt)
+    if not 0 < dt <= 1e-2:
+        raise ValueError(f"dt {dt!r} s is outside the valid range (0, 0.01]")
+    t_end = end_time_s(inputs) if t_end is None else float(t_end)
+    n_steps = STEP_BUCKET * math.ceil(t_end / dt / STEP_BUCKET)
+    return StepConfig(
+        dt=dt, n_steps=n_steps, scheme=scheme,
+        newton_iterations=newton_iterations or DEFAULT_NEWTON_ITERATIONS,
+        width_m=None if spring == "exact" else float(width_m), trajectory=trajectory,
+        spring_law=spring_law)
+
+
+def simulate_batch(inputs: ModelInputs, cfg: StepConfig):
+    """Results for every subject of a batch (leading axis), in one compiled call."""
+    return _batched(inputs, cfg)
+
+
+def peak_gradients(inputs: ModelInputs, cfg: StepConfig) -> jax.Array:
+    """d peak / d (GRADIENT_FIELDS) per subject, shape (n, 6), by forward mode."""
+    theta = jnp.stack([getattr(inputs, f) for f in GRADIENT_FIELDS], axis=-1)
+    return _batched_gradient(theta, inputs, cfg)
+
+
+def cast(inputs: ModelInputs, dtype) -> ModelInputs:
+    return ModelInputs(*(x if x.dtype == bool else x.astype(dtype)
+                         for x in map(jnp.asarray, inputs)))

@@ -1,0 +1,133 @@
+"""ParameterSet: the named, cited constants of the model, as a JAX pytree.
+
+The arrays are leaves (so fitting can differentiate with respect to them); the
+name, the BMI class edges and the citations are static metadata. A set is read
+from data/parameters.csv; `lau2022` is the paper's, with the damping table
+recovered by hipjax (data/damping_recovered.csv) when that file exists.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hipjax import data
+from hipjax.errors import InputError
+
+_BY_SEX = ("stiffness_coefficient_kN_per_m", "stiffness_exponent", "thickness_slope_mm",
+           "thickness_intercept_mm")
+_SCALARS = ("threshold_1", "threshold_2", "stage2_factor", "stage3_factor",
+            "jackknife_velocity_coefficient", "jackknife_mass_fraction",
+            "pointmass_mass_fraction", "gravity_m_s2", "floor_density_kg_per_m3",
+            "floor_contact_area_m2", "floor_damping_ratio")
+DEFAULT_SET = "lau2022"
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ParameterSet:
+    """Model constants. Per-sex arrays are indexed [F, M] (tissue.FEMALE/MALE).
+
+    damping_N_s_per_m has shape (2, n_classes); its BMI classes are split at
+    `bmi_class_edges` (a class holds BMI in [edge_i, edge_i+1)). It is all NaN
+    when the set has no damping table, and `has_damping` is then False.
+    """
+
+    stiffness_coefficient_kN_per_m: jax.Array
+    stiffness_exponent: jax.Array
+    thickness_slope_mm: jax.Array
+    thickness_intercept_mm: jax.Array
+    damping_N_s_per_m: jax.Array
+    threshold_1: jax.Array
+    threshold_2: jax.Array
+    stage2_factor: jax.Array
+    stage3_factor: jax.Array
+    jackknife_velocity_coefficient: jax.Array
+    jackknife_mass_fraction: jax.Array
+    pointmass_mass_fraction: jax.Array
+    gravity_m_s2: jax.Array
+    floor_density_kg_per_m3: jax.Array
+    floor_contact_area_m2: jax.Array
+    floor_damping_ratio: jax.Array
+    name: str = dataclasses.field(default=DEFAULT_SET, metadata={"static": True})
+    bmi_class_edges: tuple = dataclasses.field(default=(), metadata={"static": True})
+    bmi_class_labels: tuple = dataclasses.field(default=("all",), metadata={"static": True})
+    has_damping: bool = dataclasses.field(default=False, metadata={"static": True})
+    citations: tuple = dataclasses.field(default=(), metadata={"static": True})
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def with_damping(self, table, edges, labels):
+        """A copy with a damping table of shape (2, len(labels)) in N s/m."""
+        table = jnp.asarray(table, dtype=float)
+        if table.shape != (2, len(labels)) or len(edges) != len(labels) - 1:
+            raise ValueError(f"damping table {table.shape} does not fit {len(labels)} classes")
+        return self.replace(damping_N_s_per_m=table, bmi_class_edges=tuple(edges),
+                            bmi_class_labels=tuple(labels), has_damping=True)
+
+    def class_label(self, sex_code, bmi_value):
+        i = int(np.sum(float(bmi_value) >= np.asarray(self.bmi_class_edges)))
+        return f"{'FM'[sex_code]}_{self.bmi_class_labels[i]}"
+
+
+def available():
+    """Names of the parameter sets in data/parameters.csv."""
+    return tuple(dict.fromkeys(data.load_parameters()["parameter_set"]))
+
+
+def load(name=DEFAULT_SET, *, damping_path=None):
+    """The parameter set `name` (sets other than lau2022 inherit its values)."""
+    table = data.load_parameters()
+    if name not in set(table["parameter_set"]):
+        raise InputError(f"unknown parameter set '{name}'; available: {list(available())}",
+                         column="parameter_set")
+    values, cites = {}, []
+    for set_name in dict.fromkeys([DEFAULT_SET, name]):
+        for row in table[table["parameter_set"] == set_name].itertuples():
+            values[(row.name, row.sex)] = row.value
+            cites.append(f"{row.source}, {row.location}, doi {row.doi}")
+    fields = {}
+    for key in _BY_SEX:
+        try:
+            fields[key] = jnp.array([values[(key, "F")], values[(key, "M")]])
+        except KeyError:
+            raise InputError(f"parameter set '{name}' lacks {key} for both sexes") from None
+    for key in _SCALARS:
+        try:
+            fields[key] = jnp.asarray(values[(key, "")])
+        except KeyError:
+            raise InputError(f"parameter set '{name}' lacks {key}") from None
+    params = ParameterSet(damping_N_s_per_m=jnp.full((2, 1), jnp.nan), name=name,
+                          citations=tuple(dict.fromkeys(cites)), **fields)
+    damping = data.load_damping(damping_path) if name == DEFAULT_SET or damping_path else None
+    own = table[(table["parameter_set"] == name) & table["name"].str.startswith("damping_")]
+    if damping is not None:
+        params = _with_table(params, damping)
+    if len(own):
+        params = _with_own_damping(params, own)
+    return params
+
+
+def _with_table(params, damping):
+    edges = sorted(set(damping["bmi_low"].dropna()) - {0.0})
+    labels = list(dict.fromkeys(damping["bmi_class"]))
+    grid = np.full((2, len(labels)), np.nan)
+    for row in damping.itertuples():
+        grid["FM".index(row.sex), labels.index(row.bmi_class)] = row.damping_N_s_per_m
+    if np.isnan(grid).any():
+        raise InputError("damping table must give every (sex, BMI class)",
+                         source="damping_recovered.csv")
+    cites = params.citations + ("hipjax: damping recovered by fit to Lau et al. 2022 "
+                                "Table 3 model column (data/damping_recovered.csv)",)
+    return params.with_damping(grid, edges, labels).replace(citations=cites)
+
+
+def _with_own_damping(params, rows):
+    """Damping given in parameters.csv as damping_<class> rows (per sex)."""
+    grid = np.asarray(params.damping_N_s_per_m).copy()
+    for row in rows.itertuples():
+        label = row.name.removeprefix("damping_")
+        grid["FM".index(row.sex), list(params.bmi_class_labels).index(label)] = row.value
+    return params.replace(damping_N_s_per_m=jnp.asarray(grid))

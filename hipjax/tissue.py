@@ -1,0 +1,117 @@
+"""Trochanteric soft tissue: regressions, damping table, trilinear spring.
+
+Regressions (Lau et al. 2022, Table 1, from Nasiri & Luo 2016), BMI in kg/m^2:
+    STT (mm) = slope * BMI + intercept
+    K (kN/m) = coefficient * BMI ** exponent
+converted to SI here, once.
+
+Trilinear "nested" spring in compression d (m): three springs engage one after
+another at d1 = threshold_1 * STT and d2 = threshold_2 * STT, so that the
+tangent stiffness is K, stage2 * K, stage3 * K:
+    F_s(d) = K d + (stage2 - 1) K ramp(d - d1) + (stage3 - stage2) K ramp(d - d2)
+The smooth form replaces ramp(x) by w * softplus(x / w), shifted so that
+F_s(0) = 0 exactly; it converges to the exact form as w -> 0.
+"""
+
+import jax
+import jax.numpy as jnp
+
+FEMALE, MALE = 0, 1
+SEXES = {"F": FEMALE, "M": MALE}
+
+
+def bmi(height_m, mass_kg):
+    return mass_kg / height_m**2
+
+
+def stiffness_N_per_m(sex, bmi_value, params):
+    """Initial tissue stiffness K from the Table 1 power law, in N/m."""
+    coefficient = params.stiffness_coefficient_kN_per_m[sex]
+    exponent = params.stiffness_exponent[sex]
+    return 1e3 * coefficient * bmi_value**exponent
+
+
+def thickness_m(sex, bmi_value, params):
+    """Soft tissue thickness STT from the Table 1 line, in m (may be <= 0:
+    the caller must refuse such subjects)."""
+    slope = params.thickness_slope_mm[sex]
+    intercept = params.thickness_intercept_mm[sex]
+    return 1e-3 * (slope * bmi_value + intercept)
+
+
+def bmi_class(bmi_value, edges):
+    """Index of the BMI class: number of class edges at or below the BMI."""
+    return jnp.sum(bmi_value[..., None] >= jnp.asarray(edges), axis=-1)
+
+
+def damping_N_s_per_m(sex, bmi_value, params):
+    """Tissue damping from the parameter set's table by (sex, BMI class)."""
+    return params.damping_N_s_per_m[sex, bmi_class(bmi_value, params.bmi_class_edges)]
+
+
+def _ramp(x, width):
+    """(ramp(x), ramp'(x)); exact when width is None, else a softplus."""
+    if width is None:
+        return jnp.maximum(x, 0.0), (x > 0).astype(x.dtype)
+    z = x / width
+    return width * jax.nn.softplus(z), jax.nn.sigmoid(z)
+
+
+def spring(d, inputs, width=None, law="nested"):
+    """Trilinear spring force F_s(d) in N and its tangent dF_s/dd in N/m.
+
+    `inputs` carries stiffness_N_per_m, thickness_m, threshold_1, threshold_2,
+    stage2_factor and stage3_factor. width (m) selects the smooth form.
+
+    law="nested" (default): springs engage in parallel, the force is continuous
+    and the tangent stiffness steps K -> stage2 K -> stage3 K.
+    law="stage": the stage stiffness times the whole compression,
+    F_s = K_stage(d) d, which is what the paper's Eq. (6) computes when it
+    applies K_h,i to the displacement; the force then jumps at d1 and d2.
+    """
+    if law == "stage":
+        return _stage_spring(d, inputs, width)
+    k = inputs.stiffness_N_per_m
+    d1 = inputs.threshold_1 * inputs.thickness_m
+    d2 = inputs.threshold_2 * inputs.thickness_m
+    k2 = (inputs.stage2_factor - 1.0) * k
+    k3 = (inputs.stage3_factor - inputs.stage2_factor) * k
+    r1, g1 = _ramp(d - d1, width)
+    r2, g2 = _ramp(d - d2, width)
+    r1_0, _ = _ramp(-d1, width)
+    r2_0, _ = _ramp(-d2, width)
+    force = k * d + k2 * (r1 - r1_0) + k3 * (r2 - r2_0)
+    tangent = k + k2 * g1 + k3 * g2
+    return force, tangent
+
+
+def _stage_spring(d, inputs, width):
+    k = inputs.stiffness_N_per_m
+    d1 = inputs.threshold_1 * inputs.thickness_m
+    d2 = inputs.threshold_2 * inputs.thickness_m
+    if width is None:
+        h1, h2 = (d > d1).astype(d.dtype), (d > d2).astype(d.dtype)
+        dh1 = dh2 = jnp.zeros_like(d)
+    else:
+        h1, h2 = jax.nn.sigmoid((d - d1) / width), jax.nn.sigmoid((d - d2) / width)
+        dh1, dh2 = h1 * (1 - h1) / width, h2 * (1 - h2) / width
+    a2, a3 = inputs.stage2_factor - 1.0, inputs.stage3_factor - inputs.stage2_factor
+    k_stage = k * (1.0 + a2 * h1 + a3 * h2)
+    return k_stage * d, k_stage + k * (a2 * dh1 + a3 * dh2) * d
+
+
+def contact_force(d, d_dot, inputs, width=None, law="nested"):
+    """One-sided Kelvin-Voigt contact: F = max(0, F_s(d) + c d') while d > 0.
+
+    Returns (F, dF/dd, dF/dd') in N, N/m, N s/m.
+    """
+    fs, ks = spring(d, inputs, width, law)
+    c = inputs.damping_N_s_per_m
+    raw = fs + c * d_dot
+    active = (d > 0) & (raw > 0)
+    zero = jnp.zeros_like(raw)
+    return (
+        jnp.where(active, raw, zero),
+        jnp.where(active, ks, zero),
+        jnp.where(active, c, zero),
+    )

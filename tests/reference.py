@@ -1,0 +1,68 @@
+"""Independent reference: the same equations in continuous time, integrated by
+SciPy's DOP853 at tight tolerance with the exact piecewise spring.
+
+Nothing here imports hipjax's integrator: the model is written out again in
+NumPy, so an error in hipjax's force law or equations would show up as a
+disagreement rather than be copied.
+"""
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import minimize_scalar
+
+
+def spring_exact(d, k, stt, t3, r1=0.1865, r2=0.373, s2=2.24):
+    d1, d2 = r1 * stt, r2 * stt
+    return k * d + (s2 - 1) * k * max(d - d1, 0.0) + (t3 - s2) * k * max(d - d2, 0.0)
+
+
+def contact(d, dd, k, stt, c, t3):
+    if d < 0:
+        return 0.0
+    return max(spring_exact(d, k, stt, t3) + c * dd, 0.0)
+
+
+def peak_force(m, v, k, stt, c, t3=2.74, floor=None, g=9.81, t_end=0.5,
+               rtol=1e-10, atol=1e-13):
+    """Peak hip force (N), its time (s) and max compression (m).
+
+    floor: None for rigid, else (M_f, K_f, C_f).
+    """
+    if floor is None:
+        def rhs(t, y):
+            f = contact(y[0], y[1], k, stt, c, t3)
+            return [y[1], g - f / m]
+        y0 = [0.0, v]
+    else:
+        mf, kf, cf = floor
+
+        def rhs(t, y):
+            f = contact(y[0] - y[1], y[2] - y[3], k, stt, c, t3)
+            return [y[2], y[3], g - f / m, (f - cf * y[3] - kf * y[1]) / mf]
+        y0 = [0.0, 0.0, v, 0.0]
+
+    def comp(y):
+        return (y[0], y[1]) if floor is None else (y[0] - y[1], y[2] - y[3])
+
+    # Stop when the tissue has unloaded past its maximum compression.
+    def unloading(t, y):
+        return comp(y)[1] + 1e-9
+    unloading.terminal = True
+    unloading.direction = -1
+
+    sol = solve_ivp(rhs, (0.0, t_end), y0, method="DOP853", rtol=rtol,
+                    atol=atol, dense_output=True, events=unloading)
+    t_stop = sol.t[-1]
+    # Continue a little past max compression: the force peak is before it.
+    ts = np.linspace(0.0, t_stop, 20001)
+    ys = sol.sol(ts)
+    forces = np.array([contact(*comp(ys[:, i]), k, stt, c, t3) for i in range(ts.size)])
+    i = int(np.argmax(forces))
+    if i == 0:
+        return forces[0], 0.0, max(comp(ys[:, j])[0] for j in range(ts.size))
+    lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, ts.size - 1)]
+    best = minimize_scalar(lambda t: -contact(*comp(sol.sol(t)), k, stt, c, t3),
+                           bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-12})
+    dmax = comp(sol.sol(t_stop))[0]
+    return -best.fun, best.x, dmax

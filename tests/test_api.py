@@ -1,0 +1,116 @@
+"""predict(): batching, compilation, gradients, dtypes."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import hipjax
+from hipjax import model
+
+
+def frame():
+    return pd.DataFrame({
+        "sex": ["M", "F", "F", "M", "F"],
+        "height_m": [1.757, 1.616, 1.70, 1.73, 1.65],
+        "mass_kg": [88.8, 76.4, 59.6, 77.0, 59.0],
+        "fall": ["jackknife", "jackknife", "pointmass", "given", "pointmass"],
+        "drop_height_m": [None, None, 0.05, None, None],
+        "velocity_m_s": [None, None, None, 1.063, 3.1],
+        "effective_mass_kg": [None, None, None, 35.56, None],
+        "floor": ["rigid", "firm", "soft", "semifirm", "custom"],
+        "floor_stiffness_N_per_m": [None, None, None, None, 150e3],
+        "floor_thickness_m": [None, None, None, None, 0.03],
+        "tissue_damping_N_s_per_m": [700, 400, 600, 500, 800],
+    })
+
+
+def test_batch_equals_one_by_one():
+    batch = hipjax.predict(frame())
+    for i in range(len(batch)):
+        one = hipjax.predict(frame().iloc[[i]].reset_index(drop=True),
+                             t_end=model.config(hipjax.prepare(frame())[0]).n_steps
+                             * model.DEFAULT_DT_S)
+        # Same arithmetic in a batch of one: agreement to round-off.
+        assert one.peak_force_N[0] == pytest.approx(batch.peak_force_N[i], rel=1e-12)
+
+
+def test_no_recompilation_for_same_shape():
+    f = frame()
+    hipjax.predict(f)
+    before = model._batched._cache_size()
+    g = f.copy()
+    g["mass_kg"] = g["mass_kg"] * 1.01  # new values, same shape
+    hipjax.predict(g)
+    assert model._batched._cache_size() == before
+
+
+def test_resolved_values_are_the_papers():
+    out = hipjax.predict(frame())
+    # Eq. (1a), (2a): v = 2.72 sqrt(1.757), m_eff = 0.35 * 88.8
+    assert out.velocity_m_s[0] == pytest.approx(2.72 * np.sqrt(1.757), rel=1e-12)
+    assert out.effective_mass_kg[0] == pytest.approx(0.35 * 88.8, rel=1e-12)
+    # Eq. (1b), (2b) with H = 5 cm
+    assert out.velocity_m_s[2] == pytest.approx(np.sqrt(2 * 9.81 * 0.05), rel=1e-12)
+    assert out.effective_mass_kg[2] == pytest.approx(0.43 * 59.6, rel=1e-12)
+    bmi = 88.8 / 1.757**2
+    assert out.tissue_stiffness_N_per_m[0] == pytest.approx(395.6e3 * bmi**-0.755, rel=1e-12)
+    assert out.tissue_thickness_m[0] == pytest.approx(1e-3 * (3.8429 * bmi - 45.254), rel=1e-12)
+    assert out.floor_mass_kg[1] == pytest.approx(0.04 * 46.6 * 0.015, rel=1e-12)
+    assert out.peak_reached.all()
+
+
+def test_gradients_against_central_differences():
+    base = frame()
+    out = hipjax.predict(base, gradients=True)
+    fixed = base.copy()
+    for column in ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
+                   "tissue_thickness_m"):
+        fixed[column] = out[column]
+    fixed["fall"] = "given"
+    fixed["drop_height_m"] = None
+    t_end = 0.2
+    ref = hipjax.predict(fixed, t_end=t_end, gradients=True)
+    np.testing.assert_allclose(ref.peak_force_N, out.peak_force_N, rtol=1e-12)
+    for column in ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
+                   "tissue_damping_N_s_per_m", "tissue_thickness_m"):
+        h = 1e-6 * fixed[column]
+        up, down = fixed.copy(), fixed.copy()
+        up[column] = fixed[column] + h
+        down[column] = fixed[column] - h
+        fd = (hipjax.predict(up, t_end=t_end).peak_force_N
+              - hipjax.predict(down, t_end=t_end).peak_force_N) / (2 * h)
+        # Central differences with relative step 1e-6: truncation ~1e-12 and
+        # round-off ~1e-16 * F / h ~ 1e-7 relative; 1e-5 leaves a margin.
+        np.testing.assert_allclose(ref[f"d_peak_d_{column}"], fd, rtol=1e-5, err_msg=column)
+    # Floor stiffness, on the custom floor row (catalogue floors are fixed).
+    row = fixed.iloc[[4]].reset_index(drop=True)
+    k = 150e3
+    h = 1e-6 * k
+    up, down = row.copy(), row.copy()
+    up["floor_stiffness_N_per_m"] = k + h
+    down["floor_stiffness_N_per_m"] = k - h
+    fd = (hipjax.predict(up, t_end=t_end).peak_force_N[0]
+          - hipjax.predict(down, t_end=t_end).peak_force_N[0]) / (2 * h)
+    assert ref.d_peak_d_floor_stiffness_N_per_m[4] == pytest.approx(fd, rel=1e-5)
+    assert np.isnan(ref.d_peak_d_floor_stiffness_N_per_m[0])  # rigid floor
+
+
+def test_float32_is_opt_in_and_close():
+    f64 = hipjax.predict(frame())
+    f32 = hipjax.predict(frame(), dtype="float32")
+    # float32 round-off accumulated over ~2,000 increment updates: ~1e-4.
+    np.testing.assert_allclose(f32.peak_force_N, f64.peak_force_N, rtol=1e-3)
+
+
+def test_partitioned_scheme_runs_close_to_monolithic():
+    mono = hipjax.predict(frame())
+    part = hipjax.predict(frame(), scheme="partitioned")
+    # First-order splitting error at dt = 5e-5 s: ~1e-3 (README study).
+    np.testing.assert_allclose(part.peak_force_N, mono.peak_force_N, rtol=5e-3)
+
+
+def test_trajectory_peak_matches_predict():
+    one = frame().iloc[[0]].reset_index(drop=True)
+    traj = hipjax.trajectory(one)
+    assert traj.force_N.max() == pytest.approx(hipjax.predict(one).peak_force_N[0], rel=1e-12)
+    assert traj.force_N.iloc[0] == pytest.approx(700 * 2.72 * np.sqrt(1.757))  # F(0+) = c v

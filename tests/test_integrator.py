@@ -1,0 +1,140 @@
+"""The integrator against closed forms, SciPy, and itself."""
+
+import jax
+import numpy as np
+import pytest
+
+import reference
+from helpers import floor_tuple, inputs
+from hipjax import model
+from hipjax.newmark import StepConfig, simulate
+
+run = jax.jit(simulate, static_argnums=1)
+
+
+def kelvin_voigt_peak(m, v, k, c):
+    """Closed-form peak of F = k x + c x' for m x'' + c x' + k x = 0, x(0)=0,
+    x'(0)=v (underdamped). F(t) = v e^{-at} (B sin wd t + c cos wd t)."""
+    w = np.sqrt(k / m)
+    a = c / (2 * m)
+    wd = np.sqrt(w**2 - a**2)
+    b = (k - c * a) / wd
+    t = np.arctan2(b * wd - a * c, a * b + c * wd) / wd
+    if t <= 0:
+        return c * v
+    return max(c * v, v * np.exp(-a * t) * (b * np.sin(wd * t) + c * np.cos(wd * t)))
+
+
+@pytest.mark.parametrize("m,v,k,c", [(30.0, 3.5, 30e3, 200.0), (25.0, 1.0, 50e3, 900.0),
+                                     (40.0, 2.0, 15e3, 50.0)])
+def test_linear_kelvin_voigt_closed_form(m, v, k, c):
+    # stage factors 1 make the spring linear; g = 0 matches the closed form.
+    p = inputs(m, v, k, 0.05, c, t3=1.0, s2=1.0, g=0.0)
+    res = run(p, StepConfig(dt=1e-5, n_steps=8000, width_m=None))
+    exact = kelvin_voigt_peak(m, v, k, c)
+    # Newmark's error at dt = 1e-5 s: (w dt)^2 ~ 1e-6 relative; the discrete
+    # max adds at most (w dt)^2 / 8. 1e-5 leaves a margin of ten.
+    assert abs(float(res.peak_force_N) / exact - 1) < 1e-5
+
+
+def random_subjects(seed, n):
+    """Subjects across the issue's input range: BMI 17-38, all floors,
+    damping 150-1100 N s/m, velocity 0.8-4 m/s."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        sex = rng.integers(2)
+        bmi = rng.uniform(17, 38)
+        if sex:
+            k, stt = 395.6e3 * bmi**-0.755, 1e-3 * (3.8429 * bmi - 45.254)
+        else:
+            k, stt = 1935.6e3 * bmi**-1.4, 1e-3 * (2.4991 * bmi - 14.189)
+        m = rng.uniform(0.35, 0.43) * bmi * rng.uniform(1.5, 1.9) ** 2
+        floor = ["rigid", "firm", "semifirm", "semisoft", "soft"][i % 5]
+        out.append((m, rng.uniform(0.8, 4.0), k, stt, rng.uniform(150, 1100),
+                    [2.74, 3.36][i % 2], floor))
+    return out
+
+
+@pytest.mark.parametrize("case", random_subjects(0, 10))
+def test_against_scipy_at_defaults(case):
+    m, v, k, stt, c, t3, floor = case
+    ref, t_ref, _ = reference.peak_force(m, v, k, stt, c, t3, floor=floor_tuple(floor))
+    p = inputs(m, v, k, stt, c, t3, floor=floor_tuple(floor))
+    batch = jax.tree.map(lambda x: x[None], p)
+    cfg = model.config(batch)
+    res = model.simulate_batch(batch, cfg)
+    assert bool(res.peak_reached[0])
+    # The issue's accuracy requirement at the defaults: 0.1 % of the exact
+    # piecewise continuous-time solution (reference at rtol 1e-10).
+    assert abs(float(res.peak_force_N[0]) / ref - 1) < 1e-3
+    assert abs(float(res.time_to_peak_s[0]) - t_ref) <= 1.01 * cfg.dt
+
+
+@pytest.mark.parametrize("case", random_subjects(1, 5))
+def test_against_scipy_tight(case):
+    m, v, k, stt, c, t3, floor = case
+    ref, _, _ = reference.peak_force(m, v, k, stt, c, t3, floor=floor_tuple(floor))
+    p = inputs(m, v, k, stt, c, t3, floor=floor_tuple(floor))
+    res = run(p, StepConfig(dt=1e-5, n_steps=30000, width_m=None))
+    # At dt = 1e-5 s the model error is ~1e-7 (README study); 2e-6 allows for
+    # the reference's own peak location error (~1e-8) and kink crossings.
+    assert abs(float(res.peak_force_N) / ref - 1) < 2e-6
+
+
+@pytest.mark.parametrize("floor,c,dts", [
+    ("rigid", 600.0, (4e-4, 2e-4, 1e-4, 5e-5, 2.5e-5)),
+    ("firm", 100.0, (4e-4, 2e-4, 1e-4, 5e-5, 2.5e-5)),
+    # High tissue damping on a stiff floor makes a fast mode (rate c / M_f ~
+    # 2e4 1/s) that Newmark resolves only below dt ~ 5e-5 s: the order is 2
+    # there, erratic above (the reason the default dt is 5e-5 s).
+    ("firm", 600.0, (5e-5, 2.5e-5, 1.25e-5, 6.25e-6)),
+])
+def test_observed_order_is_two(floor, c, dts):
+    # The hip displacement at a fixed time, on a smooth spring (width 2 mm so
+    # the solution is smooth): successive differences need no reference.
+    p = inputs(30.0, 3.0, 30e3, 0.05, c, floor=floor_tuple(floor))
+    values = []
+    for dt in dts:
+        res = run(p, StepConfig(dt=dt, n_steps=round(0.016 / dt), width_m=2e-3,
+                                trajectory=True))
+        values.append(float(res.trajectory["hip_displacement_m"][-1]))
+    diffs = np.abs(np.diff(values))
+    orders = np.log2(diffs[:-1] / diffs[1:])
+    assert np.all(np.abs(orders - 2) < 0.1), orders
+
+
+def test_smooth_spring_converges_to_exact():
+    p = inputs(31.0, 3.6, 31e3, 0.065, 700.0)
+    cfg = StepConfig(dt=5e-5, n_steps=1200, width_m=None)
+    exact = float(run(p, cfg).peak_force_N)
+    errors = [abs(float(run(p, cfg._replace(width_m=w)).peak_force_N) - exact)
+              for w in (1e-3, 1e-4, 1e-5, 1e-6)]
+    assert all(a > b for a, b in zip(errors, errors[1:])), errors
+    assert errors[-1] / exact < 1e-6
+
+
+def test_stiff_floor_converges_to_rigid():
+    m, v, k, stt, c = 31.0, 3.6, 31e3, 0.065, 700.0
+    cfg = StepConfig(dt=2e-5, n_steps=3000, width_m=None)
+    rigid = float(run(inputs(m, v, k, stt, c), cfg).peak_force_N)
+    errors = []
+    for kf in (1e6, 1e7, 1e8, 1e9):
+        mf = 0.03
+        floor = (mf, kf, 2 * 0.1 * np.sqrt(kf * mf))
+        errors.append(abs(float(run(inputs(m, v, k, stt, c, floor=floor), cfg).peak_force_N)
+                          - rigid))
+    assert all(a > b for a, b in zip(errors, errors[1:])), errors
+    assert errors[-1] / rigid < 1e-3
+
+
+def test_partitioned_converges_to_monolithic():
+    p = inputs(25.6, 0.99, 28e3, 0.037, 600.0, floor=floor_tuple("firm"))
+    gaps = []
+    for dt in (2e-4, 1e-4, 5e-5, 2.5e-5):
+        cfg = StepConfig(dt=dt, n_steps=round(0.06 / dt), width_m=None)
+        mono = float(run(p, cfg).peak_force_N)
+        part = float(run(p, cfg._replace(scheme="partitioned")).peak_force_N)
+        gaps.append(abs(part - mono) / mono)
+    assert all(a > b for a, b in zip(gaps, gaps[1:])), gaps
+    assert gaps[-1] < 2e-3
