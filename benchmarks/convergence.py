@@ -44,7 +44,8 @@ def main(argv=None):
                      for m, v, k, stt, c, t3, f in cases])
     print(f"reference: {args.n} subjects in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     batch = batch_of(cases)
-    lines = ["| dt (s) | width (m) | Newton its | scheme | max rel. error | median | all peaks reached |",
+    lines = ["| dt (s) | width (m) | Newton its | scheme | max rel. error | median "
+             "| all peaks reached |",
              "|---|---|---|---|---|---|---|"]
 
     def row(dt, width, its, scheme="monolithic"):

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from hipjax import frame as _frame
-from hipjax import model, params as _params, tissue
+from hipjax import model, params as _params
 from hipjax.subjects import Subjects, resolve
 
 GRADIENT_COLUMNS = ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
@@ -112,6 +112,8 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
     out["time_to_peak_s"] = np.asarray(res.time_to_peak_s, float)
     out["max_compression_m"] = np.asarray(res.max_compression_m, float)
     out["peak_reached"] = reached
+    deflection = np.asarray(res.max_floor_deflection_m, float)
+    out["max_floor_deflection_m"] = np.where(rigid, 0.0, deflection)
     if gradients:
         grads = np.asarray(model.peak_gradients(inputs, cfg), float)
         for j, name in enumerate(GRADIENT_COLUMNS):

@@ -14,7 +14,7 @@ corrections.
   step, then the floor with the human's new state (each a scalar Newton solve).
 
 A rigid floor replaces the floor equation by a_f = 0 (and x_f = v_f = 0 follow).
-The scan carry holds only the state (6,) and running results (5,): memory does
+The scan carry holds only the state (6,) and running results (6,): memory does
 not grow with the number of steps unless a trajectory is asked for.
 """
 
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from hipjax.floor import damping_N_s_per_m as floor_damping_N_s_per_m
-from hipjax.tissue import contact_force
+from hipjax.tissue import contact_force, spring_constants
 
 SCHEMES = ("monolithic", "partitioned")
 
@@ -66,6 +66,7 @@ class Results(NamedTuple):
     max_compression_m: jax.Array
     time_to_max_compression_s: jax.Array
     peak_reached: jax.Array
+    max_floor_deflection_m: jax.Array
     trajectory: dict | None = None
 
 
@@ -75,11 +76,11 @@ def _advance(x, v, a, a1, dt):
     return x + dx, v + dv
 
 
-def _contact(state, a_h1, a_f1, p, cfg):
+def _contact(state, a_h1, a_f1, p, cfg, sc):
     x_h, x_f, v_h, v_f, a_h, a_f = state
     xh1, vh1 = _advance(x_h, v_h, a_h, a_h1, cfg.dt)
     xf1, vf1 = _advance(x_f, v_f, a_f, a_f1, cfg.dt)
-    f, kt, ct = contact_force(xh1 - xf1, vh1 - vf1, p, cfg.width_m, cfg.spring_law)
+    f, kt, ct = contact_force(xh1 - xf1, vh1 - vf1, p, cfg.width_m, cfg.spring_law, sc)
     # dF/da1 of the human's acceleration; the floor's is its negative.
     s = kt * (0.25 * cfg.dt * cfg.dt) + ct * (0.5 * cfg.dt)
     return f, s, xf1, vf1
@@ -91,12 +92,12 @@ def _floor_terms(p, cfg):
     return m_f, c_f, k_f, m_f + 0.5 * cfg.dt * c_f + 0.25 * cfg.dt * cfg.dt * k_f
 
 
-def _monolithic(state, p, cfg):
+def _monolithic(state, p, cfg, sc):
     m_h, g = p.effective_mass_kg, p.gravity_m_s2
     m_f, c_f, k_f, floor_diag = _floor_terms(p, cfg)
     a_h1, a_f1 = state[4], state[5]
     for _ in range(cfg.newton_iterations):
-        f, s, xf1, vf1 = _contact(state, a_h1, a_f1, p, cfg)
+        f, s, xf1, vf1 = _contact(state, a_h1, a_f1, p, cfg, sc)
         r_h = m_h * a_h1 + f - m_h * g
         r_f = m_f * a_f1 + c_f * vf1 + k_f * xf1 - f
         # Rigid floor: the floor row becomes a_f1 = 0 (residual a_f1, row [0 1]).
@@ -110,27 +111,27 @@ def _monolithic(state, p, cfg):
     return a_h1, a_f1
 
 
-def _partitioned(state, p, cfg):
+def _partitioned(state, p, cfg, sc):
     m_h, g = p.effective_mass_kg, p.gravity_m_s2
     m_f, c_f, k_f, floor_diag = _floor_terms(p, cfg)
     a_h1, a_f1 = state[4], state[5]
     # The human first, against the floor held at its old position and velocity.
     for _ in range(cfg.newton_iterations):
-        f, s = _contact_lagged(state, a_h1, p, cfg)
+        f, s = _contact_lagged(state, a_h1, p, cfg, sc)
         a_h1 = a_h1 - (m_h * a_h1 + f - m_h * g) / (m_h + s)
     # Then the floor, loaded by the tissue with the human at its new state.
     for _ in range(cfg.newton_iterations):
-        f, s, xf1, vf1 = _contact(state, a_h1, a_f1, p, cfg)
+        f, s, xf1, vf1 = _contact(state, a_h1, a_f1, p, cfg, sc)
         r_f = m_f * a_f1 + c_f * vf1 + k_f * xf1 - f
         a_f1 = a_f1 - r_f / (floor_diag + s)
     return a_h1, jnp.where(p.rigid, 0.0, a_f1)
 
 
-def _contact_lagged(state, a_h1, p, cfg):
+def _contact_lagged(state, a_h1, p, cfg, sc):
     """Contact force with the human advanced and the floor at its old state."""
     x_h, x_f, v_h, v_f, a_h, _ = state
     xh1, vh1 = _advance(x_h, v_h, a_h, a_h1, cfg.dt)
-    f, kt, ct = contact_force(xh1 - x_f, vh1 - v_f, p, cfg.width_m, cfg.spring_law)
+    f, kt, ct = contact_force(xh1 - x_f, vh1 - v_f, p, cfg.width_m, cfg.spring_law, sc)
     return f, kt * (0.25 * cfg.dt * cfg.dt) + ct * (0.5 * cfg.dt)
 
 
@@ -153,14 +154,16 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
     """
     solve = _monolithic if cfg.scheme == "monolithic" else _partitioned
     state0, f0 = initial_state(p)
+    sc = spring_constants(p, cfg.width_m)
     zero = jnp.zeros_like(f0)
-    # running results: peak, time of peak, max compression, its time, last d
-    res0 = jnp.stack([f0, zero, zero, zero, zero])
+    # running results: peak, time of peak, max compression, its time, last d,
+    # max floor deflection
+    res0 = jnp.stack([f0, zero, zero, zero, zero, zero])
     dt = jnp.asarray(cfg.dt, f0.dtype)
 
     def body(carry, i):
         state, res = carry
-        a_h1, a_f1 = solve(state, p, cfg)
+        a_h1, a_f1 = solve(state, p, cfg, sc)
         x_h, x_f, v_h, v_f, a_h, a_f = state
         xh1, vh1 = _advance(x_h, v_h, a_h, a_h1, cfg.dt)
         xf1, vf1 = _advance(x_f, v_f, a_f, a_f1, cfg.dt)
@@ -168,7 +171,7 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         vf1 = jnp.where(p.rigid, zero, vf1)
         new_state = jnp.stack([xh1, xf1, vh1, vf1, a_h1, a_f1])
         d1, dd1 = xh1 - xf1, vh1 - vf1
-        f, _, _ = contact_force(d1, dd1, p, cfg.width_m, cfg.spring_law)
+        f, _, _ = contact_force(d1, dd1, p, cfg.width_m, cfg.spring_law, sc)
         t = (i + 1).astype(f0.dtype) * dt
         higher = f > res[0]
         deeper = d1 > res[2]
@@ -178,6 +181,7 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
             jnp.where(deeper, d1, res[2]),
             jnp.where(deeper, t, res[3]),
             d1,
+            jnp.maximum(res[5], xf1),
         ])
         out = (t, f, d1, xh1, xf1) if cfg.trajectory else None
         return (new_state, new_res), out
@@ -199,5 +203,6 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         max_compression_m=res[2],
         time_to_max_compression_s=res[3],
         peak_reached=res[4] < res[2],
+        max_floor_deflection_m=res[5],
         trajectory=trajectory,
     )

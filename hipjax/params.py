@@ -101,33 +101,26 @@ def load(name=DEFAULT_SET, *, damping_path=None):
             raise InputError(f"parameter set '{name}' lacks {key}") from None
     params = ParameterSet(damping_N_s_per_m=jnp.full((2, 1), jnp.nan), name=name,
                           citations=tuple(dict.fromkeys(cites)), **fields)
-    damping = data.load_damping(damping_path) if name == DEFAULT_SET or damping_path else None
-    own = table[(table["parameter_set"] == name) & table["name"].str.startswith("damping_")]
+    damping = data.load_damping(damping_path or data.data_dir() / damping_file(name))
     if damping is not None:
-        params = _with_table(params, damping)
-    if len(own):
-        params = _with_own_damping(params, own)
+        params = _with_table(params, damping, damping_file(name))
     return params
 
 
-def _with_table(params, damping):
+def damping_file(name):
+    """The damping table of a parameter set: damping_recovered.csv for the
+    paper's set (recovered by hipjax), damping_<name>.csv for the others."""
+    return "damping_recovered.csv" if name == DEFAULT_SET else f"damping_{name}.csv"
+
+
+def _with_table(params, damping, filename):
     edges = sorted(set(damping["bmi_low"].dropna()) - {0.0})
     labels = list(dict.fromkeys(damping["bmi_class"]))
     grid = np.full((2, len(labels)), np.nan)
     for row in damping.itertuples():
         grid["FM".index(row.sex), labels.index(row.bmi_class)] = row.damping_N_s_per_m
     if np.isnan(grid).any():
-        raise InputError("damping table must give every (sex, BMI class)",
-                         source="damping_recovered.csv")
-    cites = params.citations + ("hipjax: damping recovered by fit to Lau et al. 2022 "
-                                "Table 3 model column (data/damping_recovered.csv)",)
+        raise InputError("damping table must give every (sex, BMI class)", source=filename)
+    cites = params.citations + tuple(dict.fromkeys(
+        f"{r.source} ({r.obtained}), data/{filename}" for r in damping.itertuples()))
     return params.with_damping(grid, edges, labels).replace(citations=cites)
-
-
-def _with_own_damping(params, rows):
-    """Damping given in parameters.csv as damping_<class> rows (per sex)."""
-    grid = np.asarray(params.damping_N_s_per_m).copy()
-    for row in rows.itertuples():
-        label = row.name.removeprefix("damping_")
-        grid["FM".index(row.sex), list(params.bmi_class_labels).index(label)] = row.value
-    return params.replace(damping_N_s_per_m=jnp.asarray(grid))

@@ -13,6 +13,8 @@ The smooth form replaces ramp(x) by w * softplus(x / w), shifted so that
 F_s(0) = 0 exactly; it converges to the exact form as w -> 0.
 """
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -50,18 +52,47 @@ def damping_N_s_per_m(sex, bmi_value, params):
 
 
 def _ramp(x, width):
-    """(ramp(x), ramp'(x)); exact when width is None, else a softplus."""
+    """(ramp(x), ramp'(x)); exact when width is None, else w * softplus(x / w).
+
+    softplus and its derivative (the sigmoid) share one exp(-|z|): the
+    integrator evaluates this three times a step, and exp/log1p dominate its
+    cost.
+    """
     if width is None:
         return jnp.maximum(x, 0.0), (x > 0).astype(x.dtype)
     z = x / width
-    return width * jax.nn.softplus(z), jax.nn.sigmoid(z)
+    e = jnp.exp(-jnp.abs(z))
+    inv = 1.0 / (1.0 + e)
+    return width * (jnp.maximum(z, 0.0) + jnp.log1p(e)), jnp.where(z >= 0, inv, e * inv)
 
 
-def spring(d, inputs, width=None, law="nested"):
+class SpringConstants(NamedTuple):
+    """Per-subject constants of the trilinear spring, computed once."""
+
+    k: jax.Array
+    d1: jax.Array
+    d2: jax.Array
+    k2: jax.Array
+    k3: jax.Array
+    offset: jax.Array  # k2 ramp(-d1) + k3 ramp(-d2): makes F_s(0) = 0 exactly
+
+
+def spring_constants(inputs, width=None):
+    k = inputs.stiffness_N_per_m
+    d1 = inputs.threshold_1 * inputs.thickness_m
+    d2 = inputs.threshold_2 * inputs.thickness_m
+    k2 = (inputs.stage2_factor - 1.0) * k
+    k3 = (inputs.stage3_factor - inputs.stage2_factor) * k
+    offset = k2 * _ramp(-d1, width)[0] + k3 * _ramp(-d2, width)[0]
+    return SpringConstants(k, d1, d2, k2, k3, offset)
+
+
+def spring(d, inputs, width=None, law="nested", constants=None):
     """Trilinear spring force F_s(d) in N and its tangent dF_s/dd in N/m.
 
     `inputs` carries stiffness_N_per_m, thickness_m, threshold_1, threshold_2,
     stage2_factor and stage3_factor. width (m) selects the smooth form.
+    `constants` (from spring_constants) saves recomputing per-subject terms.
 
     law="nested" (default): springs engage in parallel, the force is continuous
     and the tangent stiffness steps K -> stage2 K -> stage3 K.
@@ -71,18 +102,10 @@ def spring(d, inputs, width=None, law="nested"):
     """
     if law == "stage":
         return _stage_spring(d, inputs, width)
-    k = inputs.stiffness_N_per_m
-    d1 = inputs.threshold_1 * inputs.thickness_m
-    d2 = inputs.threshold_2 * inputs.thickness_m
-    k2 = (inputs.stage2_factor - 1.0) * k
-    k3 = (inputs.stage3_factor - inputs.stage2_factor) * k
-    r1, g1 = _ramp(d - d1, width)
-    r2, g2 = _ramp(d - d2, width)
-    r1_0, _ = _ramp(-d1, width)
-    r2_0, _ = _ramp(-d2, width)
-    force = k * d + k2 * (r1 - r1_0) + k3 * (r2 - r2_0)
-    tangent = k + k2 * g1 + k3 * g2
-    return force, tangent
+    c = spring_constants(inputs, width) if constants is None else constants
+    r1, g1 = _ramp(d - c.d1, width)
+    r2, g2 = _ramp(d - c.d2, width)
+    return c.k * d + c.k2 * r1 + c.k3 * r2 - c.offset, c.k + c.k2 * g1 + c.k3 * g2
 
 
 def _stage_spring(d, inputs, width):
@@ -100,12 +123,12 @@ def _stage_spring(d, inputs, width):
     return k_stage * d, k_stage + k * (a2 * dh1 + a3 * dh2) * d
 
 
-def contact_force(d, d_dot, inputs, width=None, law="nested"):
+def contact_force(d, d_dot, inputs, width=None, law="nested", constants=None):
     """One-sided Kelvin-Voigt contact: F = max(0, F_s(d) + c d') while d > 0.
 
     Returns (F, dF/dd, dF/dd') in N, N/m, N s/m.
     """
-    fs, ks = spring(d, inputs, width, law)
+    fs, ks = spring(d, inputs, width, law, constants)
     c = inputs.damping_N_s_per_m
     raw = fs + c * d_dot
     active = (d > 0) & (raw > 0)

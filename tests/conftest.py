@@ -5,7 +5,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-import hipjax  # noqa: E402  (switches on float64 before any test builds arrays)
+import hipjax  # noqa: E402,F401  (switches on float64 before any test builds arrays)
 
 
 @pytest.fixture

@@ -1,0 +1,63 @@
+"""Uncertainty: Gauss-Newton (Laplace) intervals and leave-one-study-out
+cross-validation."""
+
+import numpy as np
+
+from fitting.optimize import fit
+
+
+def intervals(problem, result, level=0.95):
+    """95 % intervals of every fitted parameter from the residual Jacobian.
+
+    Cov(z) = s^2 (J^T W J)^-1 in the fitted (transformed) coordinates, with
+    s^2 = sum w r^2 / (n - p); an interval z +- 1.96 sd maps back through the
+    transform (so log-fitted parameters get multiplicative intervals). A
+    parameter the cases cannot identify gets an infinite interval.
+
+    Returns {name: (low, high)} and the covariance in z.
+    """
+    if level != 0.95:
+        raise ValueError("only 95 % intervals are implemented")
+    z = np.asarray(result.z)
+    j = np.asarray(problem.jacobian(z))
+    r = np.asarray(problem.residuals(z))
+    w = np.asarray(problem.weights)
+    n, p = j.shape
+    dof = n - p
+    s2 = float(np.sum(w * r**2) / dof) if dof > 0 else np.nan
+    jw = j * np.sqrt(w)[:, None]
+    info = jw.T @ jw
+    eig = np.linalg.eigvalsh(info)
+    singular = eig.min() <= 1e-12 * max(eig.max(), 1e-300)
+    cov = s2 * np.linalg.pinv(info)
+    out = {}
+    for i, s in enumerate(problem.specs):
+        sd = np.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else np.inf
+        if singular and np.abs(np.linalg.pinv(info)[i, i]) > 1e12:
+            sd = np.inf
+        lo, hi = z[i] - 1.96 * sd, z[i] + 1.96 * sd
+        out[s.name] = (float(s.from_z(lo)), float(s.from_z(hi)))
+    return out, cov
+
+
+def cross_validate(make_problem, cases, *, study_column="study", progress=False, **fit_kwargs):
+    """Leave one study out: fit on the rest, predict the held-out cases.
+
+    make_problem(train_cases) -> Problem; the held-out peaks come from the
+    parameters fitted on the training cases. Parameters that only the held-out
+    study could identify keep their initial values (make_problem decides).
+
+    Returns a list of dicts: study, case index, target, predicted, rel_error.
+    """
+    rows = []
+    for study in dict.fromkeys(cases[study_column]):
+        held = cases[study_column] == study
+        train = make_problem(cases[~held])
+        result = fit(train, progress=progress, **fit_kwargs)
+        test = make_problem(cases[held], base=train.params_at(result.z))
+        peaks = np.asarray(test.peaks(test.z0))
+        residuals = np.asarray(test.residuals(test.z0))
+        for i, (pk, r) in enumerate(zip(peaks, residuals)):
+            rows.append({"study": study, "index": int(np.flatnonzero(held)[i]),
+                         "predicted_peak_N": float(pk), "rel_error": float(r)})
+    return rows

@@ -1,0 +1,296 @@
+"""The `hipjax` command: predict, reproduce, fit, convergence.
+
+One function per subcommand. `population --devices N` asks XLA for N CPU
+devices before JAX starts (hence the lazy imports). `fit` is the one place where hipjax reaches the
+calibration package `fitting`, lazily; the simulator modules never import it.
+"""
+
+import argparse
+import json
+import sys
+import warnings
+
+import pandas as pd
+
+from hipjax.errors import InputError
+
+SUBJECT_FLAGS = [
+    ("sex", str, "M or F"),
+    ("height_m", float, "body height (m)"),
+    ("mass_kg", float, "body mass (kg)"),
+    ("fall", str, "jackknife (default), pointmass or given"),
+    ("drop_height_m", float, "drop height of a pointmass fall (m)"),
+    ("velocity_m_s", float, "impact velocity (m/s), overrides the fall model"),
+    ("effective_mass_kg", float, "effective mass (kg), overrides the fall model"),
+    ("floor", str, "rigid (default), firm, semifirm, semisoft, soft or custom"),
+    ("floor_stiffness_N_per_m", float, "custom floor stiffness (N/m)"),
+    ("floor_thickness_m", float, "custom floor thickness (m)"),
+    ("floor_damping_ratio", float, "floor damping ratio (default 0.1)"),
+    ("tissue_stiffness_N_per_m", float, "tissue stiffness override (N/m)"),
+    ("tissue_thickness_m", float, "tissue thickness override (m)"),
+    ("tissue_damping_N_s_per_m", float, "tissue damping override (N s/m)"),
+    ("tissue_stiffness_factor", float, "tissue stiffness factor (gelatine: 2)"),
+    ("third_stage_factor", float, "third-stage tangent factor (2.74 or 3.36)"),
+]
+
+SUMMARY = [("peak_force_N", "peak hip force", "N", 1.0, "{:.1f}"),
+           ("time_to_peak_s", "time to peak", "ms", 1e3, "{:.2f}"),
+           ("max_compression_m", "max compression", "mm", 1e3, "{:.2f}"),
+           ("effective_mass_kg", "effective mass", "kg", 1.0, "{:.2f}"),
+           ("velocity_m_s", "impact velocity", "m/s", 1.0, "{:.3f}"),
+           ("tissue_stiffness_N_per_m", "tissue stiffness", "kN/m", 1e-3, "{:.2f}"),
+           ("tissue_thickness_m", "tissue thickness", "mm", 1e3, "{:.2f}"),
+           ("tissue_damping_N_s_per_m", "tissue damping", "N s/m", 1.0, "{:.1f}")]
+
+
+def _flag(name):
+    return "--" + name.replace("_", "-")
+
+
+def cmd_predict(args):
+    import hipjax
+    from hipjax import io
+
+    if args.input:
+        frame = io.read_table(args.input)
+        source = args.input
+    else:
+        row = {name: getattr(args, name) for name, _, _ in SUBJECT_FLAGS
+               if getattr(args, name) is not None}
+        missing = [_flag(n) for n in ("sex", "height_m", "mass_kg") if n not in row]
+        if missing:
+            raise InputError(f"give {' '.join(missing)} (or --input FILE.csv)")
+        frame, source = pd.DataFrame([row]), "flags"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = hipjax.predict(frame, dt=args.dt, scheme=args.scheme, dtype=args.dtype,
+                             gradients=args.gradients, parameter_set=args.parameter_set,
+                             source=source)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    for i, text in enumerate(out["warnings"]):
+        if text:
+            print(f"warning: row {i + 1}: {text}", file=sys.stderr)
+    if args.output:
+        io.write_csv(out, args.output)
+        print(f"wrote {len(out)} rows to {args.output}", file=sys.stderr)
+    elif args.json:
+        print(out.to_json(orient="records", indent=1))
+    elif len(out) == 1:
+        r = out.iloc[0]
+        for column, label, unit, scale, fmt in SUMMARY:
+            print(f"{label:>18s}: {fmt.format(r[column] * scale)} {unit}")
+        print(f"{'peak reached':>18s}: {bool(r.peak_reached)}")
+        print(f"{'damping from':>18s}: {r.damping_class} ({r.parameter_set})")
+        if args.gradients:
+            for column in out.columns:
+                if column.startswith("d_peak_d_"):
+                    print(f"{column:>18s}: {r[column]:.6g}")
+    else:
+        cols = ["sex", "height_m", "mass_kg", "floor", "peak_force_N", "time_to_peak_s",
+                "peak_reached"]
+        print(out[cols].to_string(index=False))
+    return 0
+
+
+def cmd_reproduce(args):
+    from hipjax import reproduce
+    return reproduce.main(out_dir=args.out, as_json=args.json)
+
+
+def cmd_fit(args):
+    from fitting import cli_fit  # the CLI sits on top of both packages
+    return cli_fit.run(args)
+
+
+def cmd_sensitivity(args):
+    from hipjax import io, plots, sensitivity
+
+    frame = io.read_table(args.input)
+    table = sensitivity.local(frame, parameter_set=args.parameter_set)
+    io.write_csv(table, args.output)
+    mean = table.groupby("quantity", sort=False)["elasticity"].mean()
+    print(mean.sort_values(key=abs, ascending=False).to_string(float_format=lambda v: f"{v:+.3f}"))
+    if args.plot:
+        plots.save(plots.tornado(mean.index, mean.values,
+                                 title=f"Mean elasticity over {len(frame)} subject(s)"), args.plot)
+    print(f"wrote {args.output}", file=sys.stderr)
+    return 0
+
+
+def _distribution(text):
+    name, _, rest = text.partition("=")
+    kind, _, numbers = rest.partition(":")
+    try:
+        a, b = (float(x) for x in numbers.split(","))
+    except ValueError:
+        raise InputError(f"--vary '{text}': write NAME=KIND:A,B, e.g. "
+                         "velocity_m_s=uniform:2,4") from None
+    return name, (kind, a, b)
+
+
+def cmd_sobol(args):
+    from hipjax import io, plots, sobol
+
+    dist = dict(_distribution(t) for t in args.vary)
+    base = {"sex": args.sex, "floor": args.floor, "fall": "given"}
+    for column, value in (("height_m", args.height_m), ("mass_kg", args.mass_kg)):
+        if column not in dist:
+            base[column] = value
+    table = sobol.peak_force_indices(base, dist, args.n, seed=args.seed)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    if args.output:
+        io.write_csv(table, args.output)
+    if args.plot:
+        plots.save(plots.sobol_bars(table), args.plot)
+    return 0
+
+
+def cmd_population(args):
+    from hipjax import devices
+
+    if args.devices:
+        devices.use_all_cores(args.devices)
+    if args.num_processes > 1:
+        devices.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    import jax
+
+    from hipjax import io, plots, population
+
+    floors = None if args.floor == ["all"] else args.floor
+    frame = population.cohort(args.n, male_fraction=args.male_fraction, seed=args.seed,
+                              fall=args.fall)
+    if args.fall == "pointmass":
+        frame["drop_height_m"] = args.drop_height_m
+    summary, peaks = population.peaks_by_floor(frame, floors, threshold_N=args.threshold_n,
+                                               chunk_size=args.chunk_size, progress=True)
+    if jax.process_index() != 0:
+        return 0
+    print(summary.to_string(index=False,
+                            float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.0f}"))
+    if args.output:
+        io.write_csv(summary, args.output)
+    if args.plot:
+        plots.save(plots.violins(peaks, threshold_N=args.threshold_n), args.plot)
+    return 0
+
+
+def cmd_floor_design(args):
+    from hipjax import population
+
+    frame = population.cohort(args.n, seed=args.seed)
+    r = population.floor_design(frame, stiffness_bounds=(args.min_stiffness, args.max_stiffness),
+                                thickness_bounds=(args.min_thickness, args.max_thickness),
+                                objective=args.objective, quantile=args.quantile,
+                                max_deflection_fraction=args.max_deflection_fraction)
+    print(json.dumps({k: v for k, v in r.items() if k not in ("history", "score")}, indent=1))
+    return 0
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(prog="hipjax", description="Hip impact force in a sideways "
+                                 "fall (Lau et al. 2022), differentiable, in JAX.")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("predict", help="peak hip force of one subject (flags) or a CSV batch")
+    for name, kind, text in SUBJECT_FLAGS:
+        p.add_argument(_flag(name), dest=name, type=kind, help=text)
+    p.add_argument("--input", help="CSV of subjects (one row each)")
+    p.add_argument("--output", help="CSV to write (input columns + results)")
+    p.add_argument("--json", action="store_true", help="print JSON records")
+    p.add_argument("--gradients", action="store_true", help="add d_peak_d_* columns")
+    p.add_argument("--dt", type=float, help="time step (s), default 5e-5")
+    p.add_argument("--scheme", default="monolithic", choices=["monolithic", "partitioned"])
+    p.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    p.add_argument("--parameter-set", default=None, help="name from data/parameters.csv")
+    p.set_defaults(func=cmd_predict)
+
+    r = sub.add_parser("reproduce", help="Lau et al. (2022) Tables 3, 4 and Figure 3")
+    r.add_argument("--out", default="reproduce_out", help="folder for CSV, PNG, report.md")
+    r.add_argument("--json", action="store_true", help="print the tables as JSON")
+    r.set_defaults(func=cmd_reproduce)
+
+    f = sub.add_parser("fit", help="calibrate parameters to measured peak forces")
+    f.add_argument("--cases", required=True, help="CSV: predict columns + target_peak_N")
+    f.add_argument("--fit", action="append", required=True,
+                   help="stiffness, damping, thickness or a parameter name (repeatable)")
+    f.add_argument("--target-column", default="target_peak_N")
+    f.add_argument("--output", help="JSON file to write")
+    f.add_argument("--parameter-set", default=None)
+    f.add_argument("--loss", default="relative", choices=["relative", "log", "huber"])
+    f.add_argument("--bmi-classes", default=None,
+                   help="damping class scheme: who4, who3 or sex (default: the set's)")
+    f.add_argument("--starts", type=int, default=4, help="multistart count")
+    f.set_defaults(func=cmd_fit)
+    s = sub.add_parser("sensitivity", help="elasticities of the peak force (forward-mode AD)")
+    s.add_argument("--input", required=True)
+    s.add_argument("--output", required=True)
+    s.add_argument("--plot", help="tornado plot PNG")
+    s.add_argument("--parameter-set", default=None)
+    s.set_defaults(func=cmd_sensitivity)
+
+    g = sub.add_parser("sobol", help="first-order and total Sobol indices of the peak force")
+    g.add_argument("--vary", action="append", required=True,
+                   help="NAME=KIND:A,B with KIND uniform (low,high), normal (mean,sd), "
+                        "lognormal (median,sd of log); repeatable")
+    g.add_argument("--sex", default="F")
+    g.add_argument("--height-m", type=float, default=1.65)
+    g.add_argument("--mass-kg", type=float, default=65.0)
+    g.add_argument("--floor", default="rigid")
+    g.add_argument("--n", type=int, default=2000, help="base sample size N (N (d+2) runs)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--output")
+    g.add_argument("--plot")
+    g.set_defaults(func=cmd_sobol)
+
+    c = sub.add_parser("population", help="peak-force distribution of a virtual cohort")
+    c.add_argument("--n", type=int, default=100_000)
+    c.add_argument("--floor", action="append", default=None,
+                   help="a floor name, repeatable, or 'all' (default)")
+    c.add_argument("--male-fraction", type=float, default=0.5)
+    c.add_argument("--fall", default="jackknife", choices=["jackknife", "pointmass"])
+    c.add_argument("--drop-height-m", type=float, default=0.05)
+    c.add_argument("--threshold-n", type=float, default=None, help="report the fraction above")
+    c.add_argument("--chunk-size", type=int, default=4096)
+    c.add_argument("--devices", type=int, default=None, help="CPU devices (default: all cores)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--output")
+    c.add_argument("--plot")
+    c.add_argument("--coordinator", default="127.0.0.1:47701",
+                   help="multi-host: address of process 0 (host:port)")
+    c.add_argument("--num-processes", type=int, default=1, help="multi-host: process count")
+    c.add_argument("--process-id", type=int, default=0, help="multi-host: this process")
+    c.set_defaults(func=cmd_population)
+
+    d = sub.add_parser("floor-design", help="floor stiffness and thickness minimising the peak")
+    d.add_argument("--n", type=int, default=256, help="cohort size")
+    d.add_argument("--min-stiffness", type=float, default=20e3)
+    d.add_argument("--max-stiffness", type=float, default=500e3)
+    d.add_argument("--min-thickness", type=float, default=0.01)
+    d.add_argument("--max-thickness", type=float, default=0.15)
+    d.add_argument("--objective", default="mean", choices=["mean", "quantile"])
+    d.add_argument("--quantile", type=float, default=0.95)
+    d.add_argument("--max-deflection-fraction", type=float, default=0.5)
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=cmd_floor_design)
+    return ap
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    if getattr(args, "command", None) == "population" and not args.devices:
+        import os
+
+        args.devices = os.cpu_count()
+    try:
+        return args.func(args)
+    except InputError as err:
+        print(f"hipjax: error: {err}", file=sys.stderr)
+        return 2
+    except ValueError as err:
+        print(f"hipjax: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

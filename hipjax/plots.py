@@ -1,0 +1,126 @@
+"""matplotlib figures. Each function draws on a new figure and returns it."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def force_time(curves, *, title="Hip force in a sideways fall"):
+    """curves: list of (label, time_s, force_N). The peak of each is marked."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for label, t, f in curves:
+        t, f = np.asarray(t), np.asarray(f)
+        (line,) = ax.plot(1e3 * t, f, label=label)
+        i = int(np.argmax(f))
+        ax.plot(1e3 * t[i], f[i], "o", color=line.get_color())
+        ax.annotate(f"{f[i]:.0f} N at {1e3 * t[i]:.1f} ms", (1e3 * t[i], f[i]),
+                    textcoords="offset points", xytext=(6, 6), fontsize=8)
+    ax.set_xlabel("time from first contact (ms)")
+    ax.set_ylabel("hip force (N)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def parity(measured, predicted, *, labels=None, band=0.2, title="Predicted vs measured peak"):
+    """measured: (n,) or (n, 2) ranges [low, high]; predicted: dict name -> (n,)."""
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    m = np.asarray(measured, float)
+    centre = m if m.ndim == 1 else m.mean(axis=1)
+    err = None if m.ndim == 1 else np.abs(m - centre[:, None]).T
+    hi = max(np.nanmax(m), max(np.nanmax(v) for v in predicted.values())) * 1.1
+    xs = np.array([0, hi])
+    ax.plot(xs, xs, "k-", lw=1, label="identity")
+    ax.fill_between(xs, (1 - band) * xs, (1 + band) * xs, color="0.85",
+                    label=f"±{100 * band:.0f} %")
+    for (name, values), marker in zip(predicted.items(), "os^D"):
+        ax.errorbar(centre, values, xerr=err, fmt=marker, label=name, capsize=2, alpha=0.85)
+    if labels is not None:
+        first = next(iter(predicted.values()))
+        for x, y, text in zip(centre, first, labels):
+            ax.annotate(text, (x, y), textcoords="offset points", xytext=(4, -10), fontsize=7)
+    ax.set_xlim(0, hi)
+    ax.set_ylim(0, hi)
+    ax.set_xlabel("measured peak hip force (N)")
+    ax.set_ylabel("predicted peak hip force (N)")
+    ax.set_title(title)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def attenuation_bars(floors, series, ranges=None, *, title="Force attenuation vs rigid floor"):
+    """series: dict name -> (n_floors,) in %; ranges: (n_floors, 2) in %."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    x = np.arange(len(floors))
+    width = 0.8 / (len(series) + (ranges is not None))
+    k = 0
+    if ranges is not None:
+        r = np.asarray(ranges, float)
+        ax.bar(x, r[:, 1] - r[:, 0], width, bottom=r[:, 0], color="0.7",
+               label="experiment range (Laing 2006)")
+        k = 1
+    for j, (name, values) in enumerate(series.items()):
+        ax.bar(x + (j + k) * width, values, width, label=name)
+    ax.set_xticks(x + width * (len(series) + k - 1) / 2, floors)
+    ax.set_ylabel("attenuation of peak force (%)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path):
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def tornado(quantities, elasticities, *, title="Elasticity of the peak force"):
+    """Horizontal bars of d ln F / d ln p, largest magnitude on top."""
+    order = np.argsort(np.abs(elasticities))
+    fig, ax = plt.subplots(figsize=(6.4, 0.35 * len(order) + 1.2))
+    colors = ["tab:red" if e > 0 else "tab:blue" for e in np.asarray(elasticities)[order]]
+    ax.barh(np.asarray(quantities)[order], np.asarray(elasticities)[order], color=colors)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("elasticity d ln F / d ln p (% change of peak per % change)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return fig
+
+
+def sobol_bars(table, *, title="Sobol indices of the peak force"):
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    x = np.arange(len(table))
+    for offset, key, label in ((-0.2, "S1", "first order"), (0.2, "ST", "total")):
+        err = np.vstack([table[key] - table[f"{key}_low"], table[f"{key}_high"] - table[key]])
+        ax.bar(x + offset, table[key], 0.4, yerr=np.maximum(err, 0), capsize=3, label=label)
+    ax.set_xticks(x, table["input"], rotation=30, ha="right")
+    ax.set_ylabel("Sobol index")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    return fig
+
+
+def violins(peaks, *, threshold_N=None, title="Peak hip force by floor"):
+    """peaks: dict floor -> array of peak forces (N)."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    names = list(peaks)
+    ax.violinplot([peaks[n] for n in names], showmedians=True)
+    ax.set_xticks(np.arange(1, len(names) + 1), names)
+    if threshold_N is not None:
+        ax.axhline(threshold_N, color="tab:red", ls="--", label=f"{threshold_N:g} N")
+        ax.legend()
+    ax.set_ylabel("peak hip force (N)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,95 @@
+"""Local sensitivity: exact derivatives and elasticities of the peak force with
+respect to every physical input and model constant, by forward-mode autodiff
+(one JVP per quantity; on XLA:CPU that beats stacked tangents).
+
+Elasticity e_p = d ln F / d ln p = (p / F) dF/dp: the % change of the peak per
+% change of p. Subject-level inputs are perturbed per subject; model constants
+(thresholds, stage factors, regression coefficients) for the whole batch, but
+each subject's derivative is still its own.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from hipjax import api, model
+from hipjax.subjects import Subjects, resolve
+
+# Subject-level quantities: (column name, Subjects field, how the model uses it)
+SUBJECT_INPUTS = ("height_m", "mass_kg", "velocity_m_s", "effective_mass_kg",
+                  "tissue_stiffness_N_per_m", "tissue_thickness_m", "tissue_damping_N_s_per_m",
+                  "floor_stiffness_N_per_m", "floor_thickness_m", "floor_damping_ratio")
+CONSTANTS = ("threshold_1", "threshold_2", "stage2_factor", "stage3_factor")
+
+
+def _as_given(subjects, inputs):
+    """Subjects whose velocity, effective mass, tissue stiffness, thickness and
+    damping are the resolved values, given explicitly: then d/d(height) and
+    d/d(mass) act through the BMI-dependent tissue only if those are left to
+    the model, so two variants are built (see local())."""
+    return subjects._replace(
+        velocity_m_s=np.asarray(inputs.velocity_m_s),
+        has_velocity=np.ones_like(subjects.has_velocity),
+        effective_mass_kg=np.asarray(inputs.effective_mass_kg),
+        has_effective_mass=np.ones_like(subjects.has_effective_mass),
+        tissue_stiffness_N_per_m=(np.asarray(inputs.stiffness_N_per_m)
+                                  / subjects.tissue_stiffness_factor),
+        has_tissue_stiffness=np.ones_like(subjects.has_tissue_stiffness),
+        tissue_thickness_m=np.asarray(inputs.thickness_m),
+        has_tissue_thickness=np.ones_like(subjects.has_tissue_thickness),
+        tissue_damping_N_s_per_m=np.asarray(inputs.damping_N_s_per_m),
+        has_tissue_damping=np.ones_like(subjects.has_tissue_damping))
+
+
+def local(frame, *, parameter_set=None, dt=None, spring="smooth"):
+    """Derivatives and elasticities of the peak force for every subject.
+
+    Returns a long DataFrame: row, quantity, value, d_peak, elasticity, and
+    `through`: "direct" for a quantity held as given, "model" for height and
+    body mass acting through the fall model and the BMI regressions.
+
+    Floor quantities are reported only for compliant floors.
+    """
+    inputs, subjects, floors, _, params = api.prepare(frame, parameter_set=parameter_set)
+    cfg = model.config(inputs, dt=dt, spring=spring)
+    peaks = np.asarray(model.simulate_batch(inputs, cfg).peak_force_N)
+    rigid = np.asarray(subjects.floor_rigid)
+    given = Subjects(*map(jnp.asarray, _as_given(subjects, inputs)))
+    modelled = Subjects(*map(jnp.asarray, subjects))
+    rows = []
+
+    def peak_of(s, p):
+        return model.simulate_batch(resolve(s, p), cfg).peak_force_N
+
+    jvp = jax.jit(lambda s, p, ts, tp: jax.jvp(peak_of, (s, p), (ts, tp))[1])
+    zero_p = jax.tree.map(jnp.zeros_like, params)
+    for name in SUBJECT_INPUTS:
+        base = modelled if name in ("height_m", "mass_kg") else given
+        value = np.asarray(getattr(base, name), float)
+        tangent = _zero_tangent(base)._replace(**{name: jnp.ones_like(getattr(base, name))})
+        d = np.asarray(jvp(base, params, tangent, zero_p))
+        floor_q = name.startswith("floor_")
+        for i in range(len(peaks)):
+            if floor_q and rigid[i]:
+                continue
+            rows.append(_row(i, name, value[i], d[i], peaks[i],
+                             "model" if name in ("height_m", "mass_kg") else "direct"))
+    for name in CONSTANTS:
+        value = float(np.asarray(getattr(params, name)))
+        tp = zero_p.replace(**{name: jnp.ones_like(getattr(params, name))})
+        d = np.asarray(jvp(given, params, _zero_tangent(given), tp))
+        for i in range(len(peaks)):
+            rows.append(_row(i, name, value, d[i], peaks[i], "model constant"))
+    return pd.DataFrame(rows)
+
+
+def _zero_tangent(tree):
+    """Zero tangents; integer and boolean leaves take float0, as JAX requires."""
+    return jax.tree.map(lambda b: jnp.zeros_like(b) if jnp.issubdtype(b.dtype, jnp.floating)
+                        else np.zeros(b.shape, jax.dtypes.float0), tree)
+
+
+def _row(i, name, value, d, peak, through):
+    return {"row": i + 1, "quantity": name, "value": value, "d_peak": d,
+            "elasticity": d * value / peak if peak else np.nan, "through": through}

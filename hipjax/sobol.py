@@ -1,0 +1,92 @@
+"""Global sensitivity: first-order and total Sobol indices of the peak force.
+
+Estimators (Saltelli et al. 2010, Comput. Phys. Commun. 181:259, Table 2):
+    first order  S_i  = mean(f_B (f_ABi - f_A)) / V
+    total        ST_i = mean((f_A - f_ABi)^2) / (2 V)          (Jansen 1999)
+with A, B two independent sample matrices and AB_i = A with column i from B;
+N (d + 2) model runs. Intervals by bootstrap over the N rows.
+"""
+
+import numpy as np
+import pandas as pd
+
+DISTRIBUTIONS = ("uniform", "normal", "lognormal", "fixed")
+
+
+def sample(distributions, n, rng):
+    """(n, d) samples; distributions: {name: (kind, a, b)}: uniform(a=low, b=high),
+    normal(a=mean, b=sd), lognormal(a=median, b=sd of log)."""
+    cols = []
+    for name, (kind, a, b) in distributions.items():
+        if kind == "uniform":
+            cols.append(rng.uniform(a, b, n))
+        elif kind == "normal":
+            cols.append(rng.normal(a, b, n))
+        elif kind == "lognormal":
+            cols.append(a * np.exp(b * rng.standard_normal(n)))
+        else:
+            raise ValueError(f"{name}: distribution '{kind}' must be one of {DISTRIBUTIONS[:3]}")
+    return np.column_stack(cols)
+
+
+def indices(f, distributions, n, *, seed=0, bootstrap=200):
+    """Sobol indices of f over the given input distributions.
+
+    f maps an (m, d) array of inputs to (m,) outputs in one call (batched).
+    Returns a DataFrame: input, S1, S1_low, S1_high, ST, ST_low, ST_high
+    (95 % bootstrap percentile intervals).
+    """
+    rng = np.random.default_rng(seed)
+    names = list(distributions)
+    d = len(names)
+    a = sample(distributions, n, rng)
+    b = sample(distributions, n, rng)
+    blocks = [a, b] + [np.where(np.arange(d) == i, b, a) for i in range(d)]
+    y = np.asarray(f(np.vstack(blocks)), float)
+    fa, fb = y[:n], y[n:2 * n]
+    fab = y[2 * n:].reshape(d, n)
+
+    def estimate(rows):
+        ya, yb, yab = fa[rows], fb[rows], fab[:, rows]
+        var = np.var(np.concatenate([ya, yb]))
+        s1 = np.mean(yb * (yab - ya), axis=1) / var
+        st = 0.5 * np.mean((ya - yab) ** 2, axis=1) / var
+        return s1, st
+
+    s1, st = estimate(np.arange(n))
+    boots = [estimate(rng.integers(0, n, n)) for _ in range(bootstrap)]
+    b1 = np.array([x[0] for x in boots])
+    bt = np.array([x[1] for x in boots])
+    return pd.DataFrame({"input": names, "S1": s1,
+                         "S1_low": np.percentile(b1, 2.5, axis=0),
+                         "S1_high": np.percentile(b1, 97.5, axis=0),
+                         "ST": st, "ST_low": np.percentile(bt, 2.5, axis=0),
+                         "ST_high": np.percentile(bt, 97.5, axis=0)})
+
+
+def ishigami(x, a=7.0, b=0.1):
+    """Ishigami & Homma (1990) test function on [-pi, pi]^3."""
+    return np.sin(x[:, 0]) + a * np.sin(x[:, 1]) ** 2 + b * x[:, 2] ** 4 * np.sin(x[:, 0])
+
+
+def ishigami_exact(a=7.0, b=0.1):
+    """Closed-form (S1, ST) of the Ishigami function."""
+    v1 = 0.5 * (1 + b * np.pi**4 / 5) ** 2
+    v2 = a**2 / 8
+    v13 = b**2 * np.pi**8 * (1 / 18 - 1 / 50)
+    var = v1 + v2 + v13
+    return np.array([v1, v2, 0.0]) / var, np.array([v1 + v13, v2, v13]) / var
+
+
+def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200, spring="exact",
+                       parameter_set=None, progress=None):
+    """Sobol indices of hipjax's peak force. base: dict of fixed predict
+    columns (sex, floor, fall, ...); distributions over predict input columns."""
+    from hipjax import api
+
+    def f(x):
+        frame = pd.DataFrame(x, columns=list(distributions))
+        for column, value in base.items():
+            frame[column] = value
+        return api.predict(frame, spring=spring, parameter_set=parameter_set).peak_force_N
+    return indices(f, distributions, n, seed=seed, bootstrap=bootstrap)

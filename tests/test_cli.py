@@ -1,0 +1,108 @@
+"""The hipjax command: exit codes, outputs, and no half-written files."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from hipjax import cli
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "hipjax.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_predict_one_subject_json():
+    r = run("predict", "--sex", "F", "--height-m", "1.70", "--mass-kg", "59.6", "--fall",
+            "pointmass", "--drop-height-m", "0.05", "--floor", "soft", "--json")
+    assert r.returncode == 0, r.stderr
+    rec = json.loads(r.stdout)[0]
+    assert rec["floor"] == "soft" and rec["peak_force_N"] > 0 and rec["peak_reached"]
+
+
+def test_predict_batch_and_bad_row_leaves_no_file(tmp_path):
+    good = pd.DataFrame({"sex": ["M", "F"], "height_m": [1.75, 1.62], "mass_kg": [80, 60],
+                         "floor": ["rigid", "firm"]})
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    good.to_csv(src, index=False)
+    assert cli.main(["predict", "--input", str(src), "--output", str(out), "--gradients"]) == 0
+    result = pd.read_csv(out)
+    assert len(result) == 2 and "d_peak_d_velocity_m_s" in result
+    bad = good.copy()
+    bad.loc[1, "mass_kg"] = -60
+    bad.to_csv(src, index=False)
+    out2 = tmp_path / "out2.csv"
+    r = run("predict", "--input", str(src), "--output", str(out2))
+    assert r.returncode == 2
+    assert "row 2" in r.stderr and "mass_kg" in r.stderr
+    assert not out2.exists()
+    assert list(tmp_path.glob(".*tmp")) == []
+
+
+def test_malformed_csv(tmp_path):
+    src = tmp_path / "bad.csv"
+    src.write_text('sex,height_m,mass_kg\nM,1.7,70\nF,"1.6,60\n')
+    r = run("predict", "--input", str(src))
+    assert r.returncode == 2 and "bad.csv" in r.stderr
+
+
+def test_missing_flags_say_which():
+    r = run("predict", "--sex", "M")
+    assert r.returncode == 2 and "--height-m" in r.stderr and "--mass-kg" in r.stderr
+
+
+@pytest.mark.parametrize("argv", [["predict", "--help"], ["fit", "--help"],
+                                  ["reproduce", "--help"]])
+def test_help(argv):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    assert e.value.code == 0
+
+
+def test_simulator_never_imports_fitting():
+    code = ("import sys, hipjax, hipjax.reproduce, hipjax.plots, hipjax.io; "
+            "print(any(m == 'fitting' or m.startswith('fitting.') for m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.stdout.strip() == "False", r.stderr
+
+
+def test_study_commands(tmp_path):
+    subjects = tmp_path / "s.csv"
+    pd.DataFrame({"sex": ["M", "F"], "height_m": [1.757, 1.616], "mass_kg": [88.8, 76.4],
+                  "floor": ["rigid", "soft"]}).to_csv(subjects, index=False)
+    r = run("sensitivity", "--input", str(subjects), "--output", str(tmp_path / "e.csv"),
+            "--plot", str(tmp_path / "tornado.png"))
+    assert r.returncode == 0, r.stderr
+    assert "velocity_m_s" in r.stdout and (tmp_path / "tornado.png").stat().st_size > 10_000
+    r = run("sobol", "--vary", "velocity_m_s=uniform:2,4", "--vary",
+            "effective_mass_kg=uniform:20,40", "--n", "64", "--plot", str(tmp_path / "s.png"))
+    assert r.returncode == 0, r.stderr
+    assert "velocity_m_s" in r.stdout
+    r = run("sobol", "--vary", "velocity_m_s=uniform2,4")
+    assert r.returncode == 2 and "NAME=KIND:A,B" in r.stderr
+    r = run("population", "--n", "300", "--floor", "rigid", "--floor", "soft",
+            "--threshold-n", "3000", "--plot", str(tmp_path / "v.png"))
+    assert r.returncode == 0, r.stderr
+    assert "fraction_above_3000_N" in r.stdout
+
+
+def test_two_process_population_equals_one_process(tmp_path):
+    """The multi-host path, with two local processes (gloo collectives)."""
+    args = ["population", "--n", "500", "--floor", "rigid", "--floor", "soft", "--devices", "1",
+            "--seed", "3"]
+    one = run(*args, "--output", str(tmp_path / "one.csv"))
+    assert one.returncode == 0, one.stderr
+    port = str(47000 + (os.getpid() % 900))
+    procs = [subprocess.Popen([sys.executable, "-m", "hipjax.cli", *args, "--num-processes", "2",
+                               "--process-id", str(i), "--coordinator", f"127.0.0.1:{port}",
+                               "--output", str(tmp_path / "two.csv")],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    assert (tmp_path / "one.csv").read_text() == (tmp_path / "two.csv").read_text()

@@ -1,0 +1,152 @@
+"""fitting/: recovery of known coefficients, loss gradients, intervals."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+import hipjax
+from fitting import Problem, fit, intervals, with_scheme
+from fitting.spec import ParameterSpec, apply, get
+
+TRUE = {"stiffness_coefficient_F": 1500.0, "stiffness_exponent_F": -1.25,
+        "damping_F_all": 520.0}
+DT = 1e-4  # the synthetic data use the same dt: the test is of the fit, not of dt
+
+
+def synthetic_cases(n=10, seed=3):
+    rng = np.random.default_rng(seed)
+    height = rng.uniform(1.5, 1.8, n)
+    bmi = np.linspace(18, 36, n)
+    return pd.DataFrame({"sex": "F", "height_m": height, "mass_kg": bmi * height**2,
+                         "fall": "given", "velocity_m_s": rng.uniform(1.0, 3.5, n),
+                         "effective_mass_kg": rng.uniform(20, 40, n)})
+
+
+def true_params():
+    base = with_scheme(hipjax.load_parameter_set(), "sex")
+    return apply(base, list(TRUE), [jnp.asarray(v) for v in TRUE.values()])
+
+
+def make_problem(cases, targets, start):
+    cases = cases.assign(target_peak_N=targets)
+    specs = [ParameterSpec("stiffness_coefficient_F", start[0], 100.0, 1e4),
+             ParameterSpec("stiffness_exponent_F", start[1], -3.0, 0.0, "identity"),
+             ParameterSpec("damping_F_all", start[2], 50.0, 3000.0)]
+    base = with_scheme(hipjax.load_parameter_set(), "sex")
+    return Problem(cases, base, specs, dt=DT)
+
+
+def truth_peaks(cases):
+    p = make_problem(cases, np.ones(len(cases)), list(TRUE.values()))
+    return np.asarray(p.peaks(p.z0))
+
+
+def test_noise_free_recovery():
+    cases = synthetic_cases()
+    problem = make_problem(cases, truth_peaks(cases), [1935.6, -1.4, 700.0])
+    result = fit(problem, n_starts=1, progress=False)
+    assert result.converged
+    # Noise-free: residuals at round-off of the simulator (1e-12), well below
+    # any fit tolerance; 1e-6 allows for the optimiser's stopping point.
+    assert np.max(np.abs(np.asarray(problem.residuals(result.z)))) < 1e-6
+    for name, value in TRUE.items():
+        assert result.values[name] == pytest.approx(value, rel=5e-3), name
+
+
+def test_noisy_intervals_cover_the_truth_at_about_the_nominal_rate():
+    cases = synthetic_cases(n=12)
+    clean = truth_peaks(cases)
+    rng = np.random.default_rng(11)
+    hits, total = 0, 0
+    for _ in range(10):
+        noisy = clean * (1 + 0.02 * rng.standard_normal(clean.size))
+        problem = make_problem(cases, noisy, list(TRUE.values()))
+        result = fit(problem, n_starts=1, adam_steps=0, progress=False)
+        ci, _ = intervals(problem, result)
+        for name, value in TRUE.items():
+            low, high = ci[name]
+            hits += low <= value <= high
+            total += 1
+    # 30 interval checks at a nominal 95 %: P(fewer than 24 hits) < 0.2 % for
+    # a calibrated interval; a badly calibrated one (say 70 %) fails it.
+    assert hits >= 24, f"{hits}/{total}"
+
+
+def test_loss_gradient_against_central_differences():
+    cases = synthetic_cases(n=6)
+    problem = make_problem(cases, truth_peaks(cases) * 1.05, [1700.0, -1.3, 600.0])
+    z = problem.z0
+    grad = np.asarray(jax.grad(problem.loss)(z))
+    for i in range(z.size):
+        h = 1e-5
+        e = jnp.zeros_like(z).at[i].set(h)
+        fd = (float(problem.loss(z + e)) - float(problem.loss(z - e))) / (2 * h)
+        # Central differences in z with h = 1e-5: truncation ~h^2 = 1e-10
+        # relative; 1e-5 allows for the round-off of a loss ~1e-3.
+        assert grad[i] == pytest.approx(fd, rel=1e-5, abs=1e-9)
+
+
+def test_jacobian_matches_jacfwd():
+    cases = synthetic_cases(n=4)
+    problem = make_problem(cases, truth_peaks(cases), [1700.0, -1.3, 600.0])
+    np.testing.assert_allclose(problem.jacobian(problem.z0),
+                               jax.jacfwd(problem.residuals)(problem.z0), rtol=1e-10)
+
+
+def test_range_targets_are_zero_inside():
+    cases = synthetic_cases(n=3)
+    peaks = truth_peaks(cases)
+    cases = cases.assign(target_low_N=peaks * [0.9, 1.1, 0.5],
+                         target_high_N=peaks * [1.1, 1.2, 0.6])
+    p = make_problem(cases, np.full(3, np.nan), list(TRUE.values()))
+    r = np.asarray(p.residuals(p.z0))
+    assert r[0] == 0.0
+    assert r[1] == pytest.approx(1 / 1.1 - 1)
+    assert r[2] == pytest.approx(1 / 0.6 - 1)
+
+
+def test_spec_validation_and_names():
+    with pytest.raises(ValueError, match="outside"):
+        ParameterSpec("damping_F_all", 10000.0, 10.0, 5000.0)
+    with pytest.raises(ValueError, match="log transform"):
+        ParameterSpec("stiffness_exponent_F", -1.0, -3.0, 0.0, "log")
+    p = true_params()
+    assert get(p, "damping_F_all") == pytest.approx(520.0)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        get(p, "spring_constant")
+
+
+def test_cli_fit_writes_the_promised_json(tmp_path):
+    from hipjax import cli
+
+    cases = synthetic_cases(n=6).assign(tissue_damping_N_s_per_m=TRUE["damping_F_all"])
+    base = hipjax.load_parameter_set()
+    truth = apply(base, ["stiffness_coefficient_F", "stiffness_exponent_F"],
+                  [jnp.asarray(1500.0), jnp.asarray(-1.25)])
+    cases["target_peak_N"] = hipjax.predict(cases, parameter_set=truth).peak_force_N
+    cases["study"] = ["a", "a", "b", "b", "c", "c"]
+    src, out = tmp_path / "cases.csv", tmp_path / "fit.json"
+    cases.to_csv(src, index=False)
+    assert cli.main(["fit", "--cases", str(src), "--fit", "stiffness_coefficient_F",
+                     "--fit", "stiffness_exponent_F", "--starts", "1",
+                     "--output", str(out)]) == 0
+    report = __import__("json").loads(out.read_text())
+    for key in ("parameters", "ci95", "residuals", "loss", "converged"):
+        assert key in report
+    assert report["parameters"]["stiffness_coefficient_F"] == pytest.approx(1500.0, rel=5e-3)
+    assert report["parameters"]["stiffness_exponent_F"] == pytest.approx(-1.25, rel=5e-3)
+    low, high = report["ci95"]["stiffness_coefficient_F"]
+    assert low <= report["parameters"]["stiffness_coefficient_F"] <= high
+    assert len(report["residuals"]) == 6
+    assert {"target_peak_N", "fitted_peak_N", "rel_error"} <= set(report["residuals"][0])
+
+
+def test_cli_fit_refuses_bad_cases(tmp_path):
+    from hipjax import cli
+
+    src = tmp_path / "cases.csv"
+    synthetic_cases(n=3).assign(target_peak_N=[1000, -5, 2000],
+                                tissue_damping_N_s_per_m=500).to_csv(src, index=False)
+    assert cli.main(["fit", "--cases", str(src), "--fit", "stiffness_exponent_F"]) == 2

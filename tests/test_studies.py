@@ -1,0 +1,106 @@
+"""Sensitivity, Sobol indices, populations, floor design, sharding."""
+
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+import hipjax
+from hipjax import devices, model, population, sensitivity, sobol
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_sobol_ishigami_against_closed_form():
+    dist = {f"x{i}": ("uniform", -np.pi, np.pi) for i in (1, 2, 3)}
+    est = sobol.indices(sobol.ishigami, dist, 20000, seed=1, bootstrap=100)
+    s1, st = sobol.ishigami_exact()
+    # Monte Carlo error of these estimators at N = 2e4 is ~0.01 (bootstrap
+    # widths below); 0.03 is three of those.
+    np.testing.assert_allclose(est.S1, s1, atol=0.03)
+    np.testing.assert_allclose(est.ST, st, atol=0.03)
+    assert np.all(est.ST_high - est.ST_low < 0.06)
+
+
+def test_elasticities_against_finite_differences():
+    frame = pd.DataFrame({"sex": ["M", "F"], "height_m": [1.757, 1.70], "mass_kg": [88.8, 59.6],
+                          "floor": ["rigid", "soft"], "tissue_damping_N_s_per_m": [600.0, 500.0]})
+    sens = sensitivity.local(frame)
+    base = hipjax.predict(frame)
+    t_end = 0.2
+    for quantity in ("height_m", "mass_kg", "velocity_m_s", "tissue_thickness_m",
+                     "floor_damping_ratio"):
+        for _, r in sens[sens.quantity == quantity].iterrows():
+            i = r["row"] - 1
+            one = frame.iloc[[i]].reset_index(drop=True)
+            if quantity not in ("height_m", "mass_kg"):
+                for column in ("velocity_m_s", "effective_mass_kg", "tissue_thickness_m"):
+                    one[column] = base[column][i]
+                one["fall"] = "given"
+            h = 1e-6 * r["value"]
+            up, down = one.copy(), one.copy()
+            up[quantity] = r["value"] + h
+            down[quantity] = r["value"] - h
+            fd = (hipjax.predict(up, t_end=t_end).peak_force_N[0]
+                  - hipjax.predict(down, t_end=t_end).peak_force_N[0]) / (2 * h)
+            # relative step 1e-6: truncation ~1e-12, round-off ~1e-7; 1e-5.
+            assert r["d_peak"] == pytest.approx(fd, rel=1e-5, abs=1e-6), (quantity, i)
+
+
+def test_floor_design_matches_grid_search():
+    c = population.cohort(32, seed=1).assign(tissue_damping_N_s_per_m=500.0)
+    r = population.floor_design(c, steps=100, learning_rate=0.05)
+    ks = np.geomspace(20e3, 500e3, 25)
+    ts = np.array([0.1, 0.15])
+    grid = np.array([[float(r["score"](jnp.log(jnp.array([k, t])))) for t in ts] for k in ks])
+    i, j = np.unravel_index(np.argmin(grid), grid.shape)
+    # The gradient optimum is at least as good as the grid's best point, and
+    # within one grid spacing (factor 1.14) of it.
+    assert r["objective_N"] <= grid[i, j] * (1 + 1e-3)
+    assert ks[i] / 1.15 <= r["stiffness_N_per_m"] <= ks[i] * 1.15
+    assert r["thickness_m"] == pytest.approx(ts[j], rel=0.05)
+
+
+def test_chunked_equals_batch_equals_one_by_one():
+    frame = population.cohort(10, seed=4).assign(floor=["rigid", "firm", "soft", "semifirm",
+                                                        "semisoft"] * 2)
+    inputs, *_ = hipjax.prepare(frame)
+    cfg = model.config(inputs)
+    batch = np.asarray(model.simulate_batch(inputs, cfg).peak_force_N)
+    chunked = devices.simulate_chunked(inputs, cfg, chunk_size=3, progress=False)
+    np.testing.assert_array_equal(chunked["peak_force_N"], batch)
+
+
+def test_sharded_over_two_cpu_devices_equals_unsharded():
+    code = f"""
+import sys; sys.path.insert(0, {ROOT!r})
+from hipjax import devices
+devices.use_all_cores(2)
+import jax, numpy as np, hipjax
+from hipjax import model, population
+assert jax.local_device_count() == 2, jax.devices()
+frame = population.cohort(9, seed=4)
+inputs, *_ = hipjax.prepare(frame)
+cfg = model.config(inputs)
+a = devices.simulate_chunked(inputs, cfg, chunk_size=2, progress=False)["peak_force_N"]
+b = np.asarray(model.simulate_batch(inputs, cfg).peak_force_N)
+print(np.max(np.abs(a - b)))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert float(r.stdout.strip()) == 0.0
+
+
+def test_population_quantiles():
+    c = population.cohort(200, seed=2)
+    summary, peaks = population.peaks_by_floor(c, ["rigid", "soft"], threshold_N=3000,
+                                               progress=False)
+    assert list(summary.floor) == ["rigid", "soft"]
+    assert summary.peak_reached_fraction.eq(1.0).all()
+    # A soft floor lowers every subject's peak (series compliance).
+    assert np.all(peaks["soft"] < peaks["rigid"])
+    assert summary["fraction_above_3000_N"][0] == pytest.approx(np.mean(peaks["rigid"] > 3000))
