@@ -25,8 +25,9 @@ def data_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "data"
 
 
-def read_csv(path, *, required, numeric=(), positive=(), provenance=True):
-    """Read a CSV and check columns, numbers and provenance, row by row."""
+def read_csv(path, *, required, numeric=(), positive=(), provenance=True, unbounded=()):
+    """Read a CSV and check columns, numbers and provenance, row by row.
+    Columns in `unbounded` may hold inf (an open upper class edge)."""
     path = Path(path)
     try:
         frame = pd.read_csv(path, dtype=str, keep_default_na=False)
@@ -53,7 +54,7 @@ def read_csv(path, *, required, numeric=(), positive=(), provenance=True):
             except ValueError:
                 raise InputError(f"'{text}' is not a number", source=path, row=i,
                                  column=column) from None
-            if not np.isfinite(value):
+            if not np.isfinite(value) and not (column in unbounded and value == np.inf):
                 raise InputError(f"'{text}' is not a finite number", source=path,
                                  row=i, column=column)
             if column in positive and value <= 0:
@@ -98,7 +99,7 @@ def load_damping(path=None):
                                      "damping_N_s_per_m"),
                      numeric=("bmi_low", "bmi_high", "damping_N_s_per_m", "ci95_low",
                               "ci95_high"),
-                     positive=("damping_N_s_per_m",))
+                     positive=("damping_N_s_per_m",), unbounded=("bmi_high",))
     for i, sex in enumerate(table["sex"], start=1):
         if sex not in ("F", "M"):
             raise InputError(f"sex '{sex}' must be F or M", source=path, row=i, column="sex")

@@ -24,10 +24,17 @@ def test_table3_is_the_papers():
     assert t3.set_index("case_id").loc["2c", "paper_model_peak_N"] == 3406
     assert t3.set_index("case_id").loc["4i", "experiment_peak_N"] == 7601
     assert t3.set_index("case_id").loc["1M", "experiment_low_N"] == 4050
-    # The paper's percent errors follow from its own columns (rows with a point target).
-    point = t3.experiment_peak_N.notna()
+    # The paper's percent errors follow from its own columns (rows with a point
+    # target), to its one-decimal rounding (0.15 points)...
+    point = t3.experiment_peak_N.notna() & (t3.case_id != "3")
     err = 100 * np.abs(t3.paper_model_peak_N / t3.experiment_peak_N - 1)[point]
     np.testing.assert_allclose(err, t3.paper_error_pct[point], atol=0.15)
+    # ...except Case 3: 1273 vs 1059 N is 20.2 %, the paper prints 16 %, which
+    # matches the upper end of the experiment's mean + SD (1059 + 42 N): 15.6 %.
+    c3 = t3.set_index("case_id").loc["3"]
+    assert 100 * (c3.paper_model_peak_N / c3.experiment_peak_N - 1) == pytest.approx(20.2, abs=0.05)
+    assert 100 * (c3.paper_model_peak_N / (c3.experiment_peak_N + c3.experiment_sd_N) - 1) \
+        == pytest.approx(15.6, abs=0.05)
 
 
 def test_bad_file_names_file_row_column(tmp_path):
