@@ -33,6 +33,35 @@ def _progress(enabled):
     return say
 
 
+def _compiled(problem, learning_rate):
+    """Compiled optimiser steps, cached on the problem: the targets are an
+    argument, so refits with new targets (bootstrap, noisy replicates) reuse
+    them."""
+    cache = problem.__dict__.setdefault("_compiled", {})
+    if learning_rate in cache:
+        return cache[learning_rate]
+    adam = optax.adam(learning_rate)
+    lbfgs = optax.lbfgs()
+
+    @jax.jit
+    def adam_step(z, state, data):
+        value, grad = jax.value_and_grad(problem.loss)(z, data)
+        updates, state = adam.update(grad, state)
+        return optax.apply_updates(z, updates), state, value
+
+    @jax.jit
+    def lbfgs_step(z, state, data):
+        def fun(y):
+            return problem.loss(y, data)
+        value, grad = optax.value_and_grad_from_state(fun)(z, state=state)
+        updates, state = lbfgs.update(grad, state, z, value=value, grad=grad, value_fn=fun)
+        return optax.apply_updates(z, updates), state, value, jnp.linalg.norm(grad)
+
+    cache[learning_rate] = (adam_step, lbfgs_step, jax.jit(jax.value_and_grad(problem.loss)),
+                            lbfgs)
+    return cache[learning_rate]
+
+
 def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.1,
         seed=0, gtol=1e-9, progress=None, z0=None):
     """Minimise problem.loss over its free parameters.
@@ -45,23 +74,8 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     stalled at a loss that no further L-BFGS step lowers.
     """
     say = _progress(sys.stderr.isatty() if progress is None else progress)
-    adam = optax.adam(learning_rate)
-    lbfgs = optax.lbfgs()
-
-    @jax.jit
-    def adam_step(z, state):
-        value, grad = jax.value_and_grad(problem.loss)(z)
-        updates, state = adam.update(grad, state)
-        return optax.apply_updates(z, updates), state, value
-
-    @jax.jit
-    def lbfgs_step(z, state):
-        value, grad = optax.value_and_grad_from_state(problem.loss)(z, state=state)
-        updates, state = lbfgs.update(grad, state, z, value=value, grad=grad,
-                                      value_fn=problem.loss)
-        return optax.apply_updates(z, updates), state, value, jnp.linalg.norm(grad)
-
-    value_and_grad = jax.jit(jax.value_and_grad(problem.loss))
+    adam_step, lbfgs_step, value_and_grad, lbfgs = _compiled(problem, learning_rate)
+    data = problem.data
     rng = np.random.default_rng(seed)
     lower, upper = np.asarray(problem.lower), np.asarray(problem.upper)
     starts = [np.asarray(problem.z0 if z0 is None else z0, float)]
@@ -72,16 +86,16 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     for k, z in enumerate(starts):
         z = jnp.asarray(z)
         history = []
-        state = adam.init(z)
+        state = optax.adam(learning_rate).init(z)
         for i in range(adam_steps):
-            z, state, value = adam_step(z, state)
+            z, state, value = adam_step(z, state, data)
             history.append(float(value))
             if i % 25 == 0:
                 say(f"\rstart {k + 1}/{len(starts)}  adam {i:4d}  loss {history[-1]:.4e}", end="")
         state = lbfgs.init(z)
         stalled = 0
         for i in range(lbfgs_steps):
-            z_new, state, value, gnorm = lbfgs_step(z, state)
+            z_new, state, value, gnorm = lbfgs_step(z, state, data)
             history.append(float(value))
             if float(gnorm) < gtol:
                 break
@@ -95,7 +109,7 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
                 stalled = 0
             if i % 10 == 0:
                 say(f"\rstart {k + 1}/{len(starts)}  lbfgs {i:4d}  loss {history[-1]:.4e}", end="")
-        value, grad = value_and_grad(z)
+        value, grad = value_and_grad(z, data)
         gnorm = float(jnp.linalg.norm(grad))
         records.append((k, float(value)))
         say(f"\rstart {k + 1}/{len(starts)}  done       loss {float(value):.4e}  "

@@ -70,26 +70,34 @@ class Problem:
     def peaks(self, z):
         return self.simulate(z).peak_force_N
 
-    def residuals(self, z):
+    @property
+    def data(self):
+        """The targets and weights, passed to compiled functions as arguments so
+        that new targets (say, a noisy replicate) reuse one compilation."""
+        return (self.targets, self.low, self.high, self.is_range, self.weights)
+
+    def residuals(self, z, data=None):
         """Unweighted residuals, one per case."""
+        targets, low, high, is_range, _ = self.data if data is None else data
         f = self.peaks(z)
         if self.loss_kind == "log":
-            point = jnp.log(f / self.targets)
+            point = jnp.log(f / targets)
         else:
-            point = (f - self.targets) / self.targets
-        below = (f - self.low) / self.low
-        above = (f - self.high) / self.high
-        ranged = jnp.where(f < self.low, below, jnp.where(f > self.high, above, 0.0))
-        return jnp.where(self.is_range, ranged, point)
+            point = (f - targets) / targets
+        below = (f - low) / low
+        above = (f - high) / high
+        ranged = jnp.where(f < low, below, jnp.where(f > high, above, 0.0))
+        return jnp.where(is_range, ranged, point)
 
-    def loss(self, z):
-        r = self.residuals(z)
+    def loss(self, z, data=None):
+        data = self.data if data is None else data
+        r = self.residuals(z, data)
         if self.loss_kind == "huber":
             d = self.huber_delta
             rho = jnp.where(jnp.abs(r) <= d, r**2, 2 * d * jnp.abs(r) - d**2)
         else:
             rho = r**2
-        total = 0.5 * jnp.sum(self.weights * rho)
+        total = 0.5 * jnp.sum(data[4] * rho)
         for i, s in enumerate(self.specs):
             if s.prior is not None:
                 mean, sd = s.prior
@@ -98,6 +106,11 @@ class Problem:
         # unconstrained; a converged fit never touches it unless at a bound.
         outside = jnp.maximum(z - self.upper, 0.0) + jnp.maximum(self.lower - z, 0.0)
         return total + 1e4 * jnp.sum(outside**2)
+
+    def set_targets(self, targets):
+        """New point targets for the same cases (keeps the compiled functions)."""
+        self.targets = jnp.asarray(targets, dtype=float)
+        self.is_range = jnp.zeros_like(self.is_range)
 
     def jacobian(self, z):
         """d residuals / d z (n_cases x n_params), by forward mode: one JVP per
@@ -111,8 +124,9 @@ class Problem:
 
 def _jvp_fn(problem):
     if not hasattr(problem, "_jvp"):
-        problem._jvp = jax.jit(lambda z, t: jax.jvp(problem.residuals, (z,), (t,))[1])
-    return problem._jvp
+        problem._jvp = jax.jit(lambda z, t, data: jax.jvp(
+            lambda y: problem.residuals(y, data), (z,), (t,))[1])
+    return lambda z, t: problem._jvp(z, t, problem.data)
 
 
 def _targets(cases, target_column):

@@ -67,14 +67,18 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
     only), True or False.
     """
     devices = list(devices or jax.local_devices())
-    mesh = Mesh(np.array(devices), ("subjects",))
-    sharding = NamedSharding(mesh, PartitionSpec("subjects"))
     inputs = ModelInputs(*(np.asarray(x) for x in inputs))
-    n = inputs.effective_mass_kg.shape[0]
-    per_call = chunk_size * len(devices)
     show = sys.stderr.isatty() if progress is None else progress
     if jax.process_count() > 1:
-        return _distributed(inputs, cfg, chunk_size, devices, show, fields)
+        return _distributed(inputs, cfg, chunk_size, show, fields)
+    return _local(inputs, cfg, chunk_size, devices, show, fields)
+
+
+def _local(inputs, cfg, chunk_size, devices, show, fields):
+    mesh = Mesh(np.array(devices), ("subjects",))
+    sharding = NamedSharding(mesh, PartitionSpec("subjects"))
+    n = inputs.effective_mass_kg.shape[0]
+    per_call = chunk_size * len(devices)
     out = {f: [] for f in fields}
     t0 = time.perf_counter()
     for start in range(0, n, per_call):
@@ -92,7 +96,7 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
     return {f: np.concatenate(v) for f, v in out.items()}
 
 
-def _distributed(inputs, cfg, chunk_size, devices, show, fields):
+def _distributed(inputs, cfg, chunk_size, show, fields):
     """Each process simulates its slice; the slices are gathered to all."""
     from jax.experimental import multihost_utils
 
@@ -100,9 +104,8 @@ def _distributed(inputs, cfg, chunk_size, devices, show, fields):
     start, stop = process_slice(n)
     per = -(-n // jax.process_count())
     mine = ModelInputs(*(x[start:stop] for x in inputs))
-    local = simulate_chunked(mine, cfg, chunk_size=chunk_size, devices=jax.local_devices(),
-                             progress=show, fields=fields) if stop > start else \
-        {f: np.zeros(0) for f in fields}
+    local = _local(mine, cfg, chunk_size, jax.local_devices(), show, fields) \
+        if stop > start else {f: np.zeros(0) for f in fields}
     out = {}
     for f in fields:
         padded = np.full(per, np.nan)

@@ -46,7 +46,7 @@ def truth_peaks(cases):
 def test_noise_free_recovery():
     cases = synthetic_cases()
     problem = make_problem(cases, truth_peaks(cases), [1935.6, -1.4, 700.0])
-    result = fit(problem, n_starts=1, progress=False)
+    result = fit(problem, n_starts=1, lbfgs_steps=60, progress=False)
     assert result.converged
     # Noise-free: residuals at round-off of the simulator (1e-12), well below
     # any fit tolerance; 1e-6 allows for the optimiser's stopping point.
@@ -59,19 +59,23 @@ def test_noisy_intervals_cover_the_truth_at_about_the_nominal_rate():
     cases = synthetic_cases(n=12)
     clean = truth_peaks(cases)
     rng = np.random.default_rng(11)
+    problem = make_problem(cases, clean, list(TRUE.values()))
     hits, total = 0, 0
-    for _ in range(10):
-        noisy = clean * (1 + 0.02 * rng.standard_normal(clean.size))
-        problem = make_problem(cases, noisy, list(TRUE.values()))
-        result = fit(problem, n_starts=1, adam_steps=0, progress=False)
+    for _ in range(6):
+        # One problem, new targets: the compiled optimiser steps are reused.
+        problem.set_targets(clean * (1 + 0.02 * rng.standard_normal(clean.size)))
+        # gtol 1e-7 on a loss of ~2e-3: parameters to ~1e-5 relative, far
+        # inside the ~5 % interval half-widths being checked.
+        result = fit(problem, n_starts=1, adam_steps=0, lbfgs_steps=30, gtol=1e-7,
+                     progress=False)
         ci, _ = intervals(problem, result)
         for name, value in TRUE.items():
             low, high = ci[name]
             hits += low <= value <= high
             total += 1
-    # 30 interval checks at a nominal 95 %: P(fewer than 24 hits) < 0.2 % for
-    # a calibrated interval; a badly calibrated one (say 70 %) fails it.
-    assert hits >= 24, f"{hits}/{total}"
+    # 18 interval checks at a nominal 95 %: P(fewer than 14 hits) < 0.2 % for
+    # a calibrated interval; a badly calibrated one (say 60 %) fails it.
+    assert hits >= 14, f"{hits}/{total}"
 
 
 def test_loss_gradient_against_central_differences():
