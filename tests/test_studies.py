@@ -101,6 +101,9 @@ def test_population_quantiles():
                                                progress=False)
     assert list(summary.floor) == ["rigid", "soft"]
     assert summary.peak_reached_fraction.eq(1.0).all()
-    # A soft floor lowers every subject's peak (series compliance).
-    assert np.all(peaks["soft"] < peaks["rigid"])
+    # A soft floor never raises a peak (series compliance) and lowers most;
+    # where the peak is the damper's c v at first contact (t = 0), no floor
+    # can lower it, and the two are equal.
+    assert np.all(peaks["soft"] <= peaks["rigid"])
+    assert np.mean(peaks["soft"] < peaks["rigid"]) > 0.9
     assert summary["fraction_above_3000_N"][0] == pytest.approx(np.mean(peaks["rigid"] > 3000))
