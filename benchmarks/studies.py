@@ -37,7 +37,8 @@ def main(argv=None):
           f"{wall:.1f} s ({5 * args.n_cohort / wall:,.0f} subject-floors/s, compile included)")
     if args.only_throughput:
         return 0
-    print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.0f}"))
+    print(summary.to_string(index=False,
+                            float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.0f}"))
     dist = {"velocity_m_s": ("uniform", 2.5, 4.0), "effective_mass_kg": ("uniform", 20.0, 40.0),
             "tissue_stiffness_N_per_m": ("uniform", 15e3, 60e3),
             "tissue_damping_N_s_per_m": ("uniform", 300.0, 900.0),
