@@ -8,8 +8,6 @@
 - scipy_peak: solve_ivp per subject (tests/reference.py's equations).
 """
 
-import math
-
 import numpy as np
 
 
@@ -117,7 +115,3 @@ def scipy_peak(m, v, k, stt, c, t3, method="LSODA", rtol=1e-6, atol=1e-9):
     ts = np.linspace(0, sol.t[-1], 4001)
     ys = sol.sol(ts)
     return max(force(ys[0, i], ys[1, i]) for i in range(ts.size)), sol.nfev
-
-
-def n_steps_for(dt, t_end):
-    return int(math.ceil(t_end / dt))

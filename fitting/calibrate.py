@@ -16,6 +16,7 @@ import pandas as pd
 
 import hipjax
 from hipjax import data
+from hipjax.reproduce import error_vs_experiment
 
 from fitting.classes import with_scheme
 from fitting.optimize import fit
@@ -54,7 +55,7 @@ def run(n_starts=4):
     t_fit = time.perf_counter() - t0
     cv = pd.DataFrame(cross_validate(make_problem, cases, n_starts=max(1, n_starts // 2)))
     t_total = time.perf_counter() - t0
-    paper = _paper_errors(t3)
+    paper = error_vs_experiment(t3, t3.paper_model_peak_N) / 100
     cv_error = cv.sort_values("index").rel_error.to_numpy()
     per_row = pd.DataFrame({"case_id": t3.case_id, "study": t3.study,
                             "hipjax_fitted_peak_N": np.asarray(problem.peaks(result.z)),
@@ -78,15 +79,6 @@ def run(n_starts=4):
         print(f"{name:>26s} = {get(fitted, name):10.4g}   95 % CI [{low:.4g}, {high:.4g}]")
     print(f"fit {t_fit:.0f} s, with cross-validation {t_total:.0f} s; converged {result.converged}")
     return per_row
-
-
-def _paper_errors(t3):
-    point = t3.paper_model_peak_N / t3.experiment_peak_N - 1
-    low = t3.paper_model_peak_N / t3.experiment_low_N - 1
-    high = t3.paper_model_peak_N / t3.experiment_high_N - 1
-    ranged = np.where(t3.paper_model_peak_N < t3.experiment_low_N, low,
-                      np.where(t3.paper_model_peak_N > t3.experiment_high_N, high, 0.0))
-    return np.where(t3.experiment_peak_N.notna(), point, ranged)
 
 
 def _write_set(fitted, result, ci):

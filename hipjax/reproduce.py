@@ -34,12 +34,12 @@ def table3(parameter_set=None):
         "damping_N_s_per_m": out.tissue_damping_N_s_per_m, "damping_class": out.damping_class,
         "peak_reached": out.peak_reached})
     rows["hipjax_vs_paper_pct"] = 100 * (rows.hipjax_peak_N / rows.paper_model_peak_N - 1)
-    rows["paper_vs_experiment_pct"] = _vs_experiment(rows, rows.paper_model_peak_N)
-    rows["hipjax_vs_experiment_pct"] = _vs_experiment(rows, rows.hipjax_peak_N)
+    rows["paper_vs_experiment_pct"] = error_vs_experiment(rows, rows.paper_model_peak_N)
+    rows["hipjax_vs_experiment_pct"] = error_vs_experiment(rows, rows.hipjax_peak_N)
     return rows
 
 
-def _vs_experiment(rows, predicted):
+def error_vs_experiment(rows, predicted):
     """Signed % error against the experiment; for a range, against the nearer
     end (0 inside it)."""
     point = 100 * (predicted / rows.experiment_peak_N - 1)
