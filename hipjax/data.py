@@ -5,6 +5,7 @@ entry raises InputError naming the file, the row (1-based, header excluded)
 and the column.
 """
 
+import functools
 import importlib.resources
 from pathlib import Path
 
@@ -79,6 +80,17 @@ def load_parameters(path=None):
 
 
 def load_floors(path=None):
+    if path is None:
+        return _default_floors().copy()
+    return _load_floors(path)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_floors():
+    return _load_floors(None)
+
+
+def _load_floors(path):
     floors = read_csv(path or data_dir() / "floors.csv",
                       required=("floor", "thickness_m", "stiffness_N_per_m"),
                       numeric=("thickness_m", "stiffness_N_per_m"),

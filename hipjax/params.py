@@ -7,6 +7,7 @@ recovered by hipjax (data/damping_recovered.csv) when that file exists.
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -77,8 +78,10 @@ def available():
     return tuple(dict.fromkeys(data.load_parameters()["parameter_set"]))
 
 
+@functools.lru_cache(maxsize=16)
 def load(name=DEFAULT_SET, *, damping_path=None):
-    """The parameter set `name` (sets other than lau2022 inherit its values)."""
+    """The parameter set `name` (sets other than lau2022 inherit its values).
+    Cached: a ParameterSet is immutable, and predict() asks for it every call."""
     table = data.load_parameters()
     if name not in set(table["parameter_set"]):
         raise InputError(f"unknown parameter set '{name}'; available: {list(available())}",
