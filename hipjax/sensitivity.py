@@ -24,10 +24,11 @@ CONSTANTS = ("threshold_1", "threshold_2", "stage2_factor", "stage3_factor")
 
 
 def _as_given(subjects, inputs):
-    """Subjects whose velocity, effective mass, tissue stiffness, thickness and
-    damping are the resolved values, given explicitly: then d/d(height) and
-    d/d(mass) act through the BMI-dependent tissue only if those are left to
-    the model, so two variants are built (see local())."""
+    """The subjects with their resolved velocity, effective mass and tissue
+    values given explicitly, so that a derivative with respect to one of them
+    holds the others fixed. (Height and body mass are differentiated on the
+    original subjects instead, where they act through the fall model and the
+    BMI regressions.)"""
     return subjects._replace(
         velocity_m_s=np.asarray(inputs.velocity_m_s),
         has_velocity=np.ones_like(subjects.has_velocity),
