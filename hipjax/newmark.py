@@ -92,26 +92,59 @@ def _floor_terms(p, cfg):
     return m_f, c_f, k_f, m_f + 0.5 * cfg.dt * c_f + 0.25 * cfg.dt * cfg.dt * k_f
 
 
-def _monolithic(state, p, cfg, sc):
-    m_h, g = p.effective_mass_kg, p.gravity_m_s2
-    m_f, c_f, k_f, floor_diag = _floor_terms(p, cfg)
-    a_h1, a_f1 = state[4], state[5]
+class _Hoisted(NamedTuple):
+    """Per-subject constants of the monolithic step, formed once before the scan."""
+
+    c_f: jax.Array  # floor damping (0 where rigid)
+    k_f: jax.Array  # floor stiffness (0 where rigid)
+    inv_m: jax.Array  # 1 / M_h
+    inv_floor: jax.Array  # 1 / (M_f + dt/2 C_f + dt^2/4 K_f), 0 where rigid
+    alpha: jax.Array  # inv_m + inv_floor
+    inv_alpha: jax.Array
+
+
+def _hoist(p, cfg):
+    _, c_f, k_f, floor_diag = _floor_terms(p, cfg)
+    zero = jnp.zeros_like(c_f)
+    inv_m = 1.0 / p.effective_mass_kg
+    inv_floor = jnp.where(p.rigid, zero, 1.0 / floor_diag)
+    return _Hoisted(jnp.where(p.rigid, zero, c_f), jnp.where(p.rigid, zero, k_f),
+                    inv_m, inv_floor, inv_m + inv_floor, 1.0 / (inv_m + inv_floor))
+
+
+def _monolithic(state, p, cfg, sc, hc):
+    """Newton on the 2x2 system, reduced to one scalar unknown.
+
+    The tissue force depends on the accelerations only through their difference
+    q = a_h1 - a_f1, and both equations are linear in a_h1 and a_f1 otherwise:
+        a_h1 = g - F / M_h,     a_f1 = (F - E) / D,
+    with D = M_f + dt/2 C_f + dt^2/4 K_f and E the floor's known terms. So
+        R(q) = q - g + (1/M_h + 1/D) F(q) - E / D = 0,
+    and Newton on R from q = a_h - a_f gives the same iterates as Newton on the
+    2x2 system (both solve the same linearisation), with one division instead
+    of a 2x2 solve. After the last iteration the accelerations use the
+    linearised force, exactly as the 2x2 update does. A rigid floor has
+    1/D = 0, hence a_f1 = 0.
+    """
+    x_h, x_f, v_h, v_f, a_h, a_f = state
+    dt, h, h2 = cfg.dt, 0.5 * cfg.dt, 0.25 * cfg.dt * cfg.dt
+    g = p.gravity_m_s2
+    # compression and its rate at the end of the step, as functions of q
+    d0 = (x_h - x_f) + dt * (v_h - v_f) + h2 * (a_h - a_f)
+    r0 = (v_h - v_f) + h * (a_h - a_f)
+    e = hc.c_f * (v_f + h * a_f) + hc.k_f * (x_f + dt * v_f + h2 * a_f)
+    q = a_h - a_f
+    known = g + hc.inv_floor * e
     for _ in range(cfg.newton_iterations):
-        f, s, xf1, vf1 = _contact(state, a_h1, a_f1, p, cfg, sc)
-        r_h = m_h * a_h1 + f - m_h * g
-        r_f = m_f * a_f1 + c_f * vf1 + k_f * xf1 - f
-        # Rigid floor: the floor row becomes a_f1 = 0 (residual a_f1, row [0 1]).
-        r_f = jnp.where(p.rigid, a_f1, r_f)
-        j11, j12 = m_h + s, -s
-        j21 = jnp.where(p.rigid, 0.0, -s)
-        j22 = jnp.where(p.rigid, 1.0, floor_diag + s)
-        det = j11 * j22 - j12 * j21
-        a_h1 = a_h1 - (j22 * r_h - j12 * r_f) / det
-        a_f1 = a_f1 - (j11 * r_f - j21 * r_h) / det
-    return a_h1, a_f1
+        f, kt, ct = contact_force(d0 + h2 * q, r0 + h * q, p, cfg.width_m, cfg.spring_law, sc)
+        s = kt * h2 + ct * h  # dF/dq
+        q = q - (q - known + hc.alpha * f) / (1.0 + hc.alpha * s)
+    # The linearised force at the last iterate solves the linear equation exactly.
+    f_lin = (known - q) * hc.inv_alpha
+    return g - hc.inv_m * f_lin, hc.inv_floor * (f_lin - e)
 
 
-def _partitioned(state, p, cfg, sc):
+def _partitioned(state, p, cfg, sc, hc=None):
     m_h, g = p.effective_mass_kg, p.gravity_m_s2
     m_f, c_f, k_f, floor_diag = _floor_terms(p, cfg)
     a_h1, a_f1 = state[4], state[5]
@@ -141,7 +174,7 @@ def initial_state(p):
     zero = jnp.zeros_like(f0)
     a_h = p.gravity_m_s2 - f0 / p.effective_mass_kg
     a_f = jnp.where(p.rigid, zero, f0 / p.floor_mass_kg)
-    return jnp.stack([zero, zero, p.velocity_m_s, zero, a_h, a_f]), f0
+    return (zero, zero, p.velocity_m_s, zero, a_h, a_f), f0
 
 
 def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
@@ -155,38 +188,37 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
     solve = _monolithic if cfg.scheme == "monolithic" else _partitioned
     state0, f0 = initial_state(p)
     sc = spring_constants(p, cfg.width_m)
+    hc = _hoist(p, cfg)
     zero = jnp.zeros_like(f0)
     # running results: peak, time of peak, max compression, its time, last d,
     # max floor deflection
-    res0 = jnp.stack([f0, zero, zero, zero, zero, zero])
+    res0 = (f0, zero, zero, zero, zero, zero)
     dt = jnp.asarray(cfg.dt, f0.dtype)
 
     def body(carry, i):
         state, res = carry
-        a_h1, a_f1 = solve(state, p, cfg, sc)
+        a_h1, a_f1 = solve(state, p, cfg, sc, hc)
         x_h, x_f, v_h, v_f, a_h, a_f = state
         xh1, vh1 = _advance(x_h, v_h, a_h, a_h1, cfg.dt)
         xf1, vf1 = _advance(x_f, v_f, a_f, a_f1, cfg.dt)
-        xf1 = jnp.where(p.rigid, zero, xf1)
-        vf1 = jnp.where(p.rigid, zero, vf1)
-        new_state = jnp.stack([xh1, xf1, vh1, vf1, a_h1, a_f1])
+        new_state = (xh1, xf1, vh1, vf1, a_h1, a_f1)
         d1, dd1 = xh1 - xf1, vh1 - vf1
         f, _, _ = contact_force(d1, dd1, p, cfg.width_m, cfg.spring_law, sc)
         t = (i + 1).astype(f0.dtype) * dt
         higher = f > res[0]
         deeper = d1 > res[2]
-        new_res = jnp.stack([
+        new_res = (
             jnp.where(higher, f, res[0]),
             jnp.where(higher, t, res[1]),
             jnp.where(deeper, d1, res[2]),
             jnp.where(deeper, t, res[3]),
             d1,
             jnp.maximum(res[5], xf1),
-        ])
+        )
         out = (t, f, d1, xh1, xf1) if cfg.trajectory else None
         return (new_state, new_res), out
 
-    (_, res), out = jax.lax.scan(body, (state0, res0), jnp.arange(cfg.n_steps))
+    (_, res), out = jax.lax.scan(body, (state0, res0), jnp.arange(cfg.n_steps), unroll=4)
     trajectory = None
     if cfg.trajectory:
         t, f, d, xh, xf = out
