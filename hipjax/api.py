@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from hipjax import frame as _frame
-from hipjax import model, params as _params
+from hipjax import devices, model, params as _params
 from hipjax.subjects import Subjects, resolve
 
 GRADIENT_COLUMNS = ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
@@ -36,8 +36,8 @@ def prepare(frame, *, parameter_set=None, source="input", allowed=()):
 
 
 def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=False,
-            parameter_set=None, t_end=None, spring="smooth", spring_law="nested",
-            source="input", allowed_columns=()):
+            parameter_set=None, t_end=None, spring="exact", spring_law="nested",
+            source="input", allowed_columns=(), progress=None):
     """Peak hip force of every subject of `frame`, in one compiled call.
 
     Main arguments:
@@ -56,9 +56,18 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
             fixed floor damping ratio).
         parameter_set: a name from data/parameters.csv or a ParameterSet.
         t_end: end time in s (default: from a bound past maximum compression).
-        spring: "smooth" (softplus, default) or "exact" (piecewise).
+        spring: "exact" (piecewise, the paper's law; default) or "smooth"
+            (softplus of width hipjax.model.DEFAULT_WIDTH_M, for gradient-based
+            fitting: derivatives with respect to thickness and thresholds exist
+            everywhere, not only almost everywhere). The two agree to about
+            1e-6 relative at the default width (convergence study in the
+            README); exact is about 4x faster.
         spring_law: "nested" (continuous force, default) or "stage" (stage
             stiffness times compression, the paper's Eq. (6) reading).
+        progress: show a progress line on stderr (None: only on a terminal).
+            Subjects are simulated in cache-sized chunks over all local devices
+            (hipjax.devices); call hipjax.devices.use_all_cores() before JAX
+            starts to get one CPU device per core.
 
     Returns:
         The input columns plus the values actually used, `peak_force_N`,
@@ -74,11 +83,11 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
     inputs = model.cast(inputs, _dtype(dtype))
     cfg = model.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
                        spring_law=spring_law)
-    res = model.simulate_batch(inputs, cfg)
-    if t_end is None and not bool(np.all(res.peak_reached)):
+    res = devices.simulate_chunked(inputs, cfg, progress=progress)
+    if t_end is None and not bool(np.all(res["peak_reached"])):
         cfg = cfg._replace(n_steps=2 * cfg.n_steps)
-        res = model.simulate_batch(inputs, cfg)
-    reached = np.asarray(res.peak_reached)
+        res = devices.simulate_chunked(inputs, cfg, progress=progress)
+    reached = res["peak_reached"]
     if not reached.all():
         rows = (np.flatnonzero(~reached) + 1).tolist()
         warnings.warn(f"end time {cfg.n_steps * cfg.dt:.3f} s came before the peak of "
@@ -108,11 +117,11 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
     out["damping_class"] = [
         "given" if subjects.has_tissue_damping[i] else params.class_label(subjects.sex[i], bmi[i])
         for i in range(len(out))]
-    out["peak_force_N"] = np.asarray(res.peak_force_N, float)
-    out["time_to_peak_s"] = np.asarray(res.time_to_peak_s, float)
-    out["max_compression_m"] = np.asarray(res.max_compression_m, float)
+    out["peak_force_N"] = res["peak_force_N"].astype(float)
+    out["time_to_peak_s"] = res["time_to_peak_s"].astype(float)
+    out["max_compression_m"] = res["max_compression_m"].astype(float)
     out["peak_reached"] = reached
-    deflection = np.asarray(res.max_floor_deflection_m, float)
+    deflection = res["max_floor_deflection_m"].astype(float)
     out["max_floor_deflection_m"] = np.where(rigid, 0.0, deflection)
     if gradients:
         grads = np.asarray(model.peak_gradients(inputs, cfg), float)
@@ -126,7 +135,7 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
 
 
 def trajectory(frame, *, dt=None, t_end=None, scheme="monolithic", parameter_set=None,
-               spring="smooth"):
+               spring="exact"):
     """Force-time curves of the subjects of `frame`: a long DataFrame with
     columns row, time_s, force_N, compression_m, hip_displacement_m and
     floor_displacement_m."""

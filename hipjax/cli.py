@@ -251,7 +251,8 @@ def build_parser():
     c.add_argument("--fall", default="jackknife", choices=["jackknife", "pointmass"])
     c.add_argument("--drop-height-m", type=float, default=0.05)
     c.add_argument("--threshold-n", type=float, default=None, help="report the fraction above")
-    c.add_argument("--chunk-size", type=int, default=4096)
+    c.add_argument("--chunk-size", type=int, default=None,
+                   help="subjects per device per call (default: sized to the cache)")
     c.add_argument("--devices", type=int, default=None, help="CPU devices (default: all cores)")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--output")
@@ -282,6 +283,11 @@ def main(argv=None):
         import os
 
         args.devices = os.cpu_count()
+    elif getattr(args, "command", None) in ("predict", "reproduce", "sensitivity", "sobol",
+                                             "floor-design"):
+        from hipjax import devices
+
+        devices.use_all_cores()  # one CPU device per core, before JAX starts
     try:
         return args.func(args)
     except InputError as err:

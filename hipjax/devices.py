@@ -19,7 +19,15 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from hipjax import model
 from hipjax.newmark import ModelInputs
 
-DEFAULT_CHUNK = 4096  # subjects per device per call: stays in cache on CPU
+# Subjects per device per call. The step's working set (about 40 arrays of the
+# chunk's length) must stay in the core's L2 cache: on this project's Xeon,
+# float64 runs at 9.8 ns per subject-step at 2,048 and 15.8 ns at 4,096
+# (benchmarks/RESULTS.md). float32 halves the bytes, so it takes twice as many.
+DEFAULT_CHUNK = None
+CHUNK_BYTES = 2048 * 8
+SMALL_BATCH = 256  # below this, one unpadded call on one device
+FIELDS = ("peak_force_N", "time_to_peak_s", "max_compression_m", "time_to_max_compression_s",
+          "peak_reached", "max_floor_deflection_m")
 
 
 def use_all_cores(n=None):
@@ -57,17 +65,27 @@ def _pad(inputs, size):
                          for x in inputs))
 
 
+def default_chunk(dtype):
+    return CHUNK_BYTES // np.dtype(dtype).itemsize
+
+
 def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devices=None,
-                     progress=None, fields=("peak_force_N", "time_to_peak_s",
-                                            "max_compression_m", "peak_reached")):
+                     progress=None, fields=FIELDS):
     """Results (numpy arrays) for any number of subjects, chunk by chunk.
 
-    Each call holds chunk_size subjects per device; the last chunk is padded
-    so that one compilation serves every chunk. progress: None (on a terminal
+    Each call holds chunk_size subjects per device (default: sized to stay in
+    cache, `default_chunk`), sharded over all local devices; the last chunk is
+    padded so that one compilation serves every chunk, and the next chunk is
+    dispatched before the previous one is fetched. Memory does not grow with
+    the number of subjects beyond the outputs. progress: None (on a terminal
     only), True or False.
     """
     devices = list(devices or jax.local_devices())
     inputs = ModelInputs(*(np.asarray(x) for x in inputs))
+    if chunk_size is None:
+        chunk_size = default_chunk(inputs.effective_mass_kg.dtype)
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size {chunk_size} must be >= 1")
     show = sys.stderr.isatty() if progress is None else progress
     if jax.process_count() > 1:
         return _distributed(inputs, cfg, chunk_size, show, fields)
@@ -75,22 +93,37 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
 
 
 def _local(inputs, cfg, chunk_size, devices, show, fields):
+    n = inputs.effective_mass_kg.shape[0]
+    if n <= SMALL_BATCH and n <= chunk_size:
+        # One call, unpadded: padding a handful of subjects to a full chunk
+        # would cost more than the dispatch it saves.
+        res = model.simulate_batch(jax.device_put(inputs, devices[0]), cfg)
+        return {f: np.asarray(getattr(res, f)) for f in fields}
+    per_device = min(chunk_size, -(-n // len(devices)))
+    per_call = per_device * len(devices)
     mesh = Mesh(np.array(devices), ("subjects",))
     sharding = NamedSharding(mesh, PartitionSpec("subjects"))
-    n = inputs.effective_mass_kg.shape[0]
-    per_call = chunk_size * len(devices)
     out = {f: [] for f in fields}
     t0 = time.perf_counter()
-    for start in range(0, n, per_call):
-        stop = min(start + per_call, n)
-        chunk = _pad(ModelInputs(*(x[start:stop] for x in inputs)), per_call)
-        chunk = jax.device_put(chunk, sharding)
-        res = model.simulate_batch(chunk, cfg)
+    pending = []
+
+    def collect():
+        start, stop, res = pending.pop(0)
         for f in fields:
             out[f].append(np.asarray(getattr(res, f))[: stop - start])
         if show:
             rate = stop / (time.perf_counter() - t0)
-            print(f"\r{stop:,}/{n:,} subjects  {rate:,.0f}/s", end="", file=sys.stderr, flush=True)
+            print(f"\r{stop:,}/{n:,} subjects  {rate:,.0f}/s", end="", file=sys.stderr,
+                  flush=True)
+
+    for start in range(0, n, per_call):
+        stop = min(start + per_call, n)
+        chunk = _pad(ModelInputs(*(x[start:stop] for x in inputs)), per_call)
+        pending.append((start, stop, model.simulate_batch(jax.device_put(chunk, sharding), cfg)))
+        if len(pending) > 1:  # keep one call queued behind the running one
+            collect()
+    while pending:
+        collect()
     if show:
         print(file=sys.stderr)
     return {f: np.concatenate(v) for f, v in out.items()}

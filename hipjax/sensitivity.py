@@ -43,7 +43,7 @@ def _as_given(subjects, inputs):
         has_tissue_damping=np.ones_like(subjects.has_tissue_damping))
 
 
-def local(frame, *, parameter_set=None, dt=None, spring="smooth"):
+def local(frame, *, parameter_set=None, dt=None, spring="exact"):
     """Derivatives and elasticities of the peak force for every subject.
 
     Returns a long DataFrame: row, quantity, value, d_peak, elasticity, and
