@@ -114,9 +114,8 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
     out["floor_mass_kg"] = np.where(rigid, nan, np.asarray(inputs.floor_mass_kg, float))
     out["floor_damping_ratio"] = np.where(rigid, nan, subjects.floor_damping_ratio)
     out["parameter_set"] = params.name
-    out["damping_class"] = [
-        "given" if subjects.has_tissue_damping[i] else params.class_label(subjects.sex[i], bmi[i])
-        for i in range(len(out))]
+    out["damping_class"] = np.where(subjects.has_tissue_damping, "given",
+                                    params.class_labels(subjects.sex, bmi))
     out["peak_force_N"] = res["peak_force_N"].astype(float)
     out["time_to_peak_s"] = res["time_to_peak_s"].astype(float)
     out["max_compression_m"] = res["max_compression_m"].astype(float)

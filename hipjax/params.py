@@ -72,6 +72,13 @@ class ParameterSet:
         i = int(np.sum(float(bmi_value) >= np.asarray(self.bmi_class_edges)))
         return f"{'FM'[sex_code]}_{self.bmi_class_labels[i]}"
 
+    def class_labels(self, sex_code, bmi_value):
+        """class_label for arrays: one label per subject."""
+        i = np.searchsorted(np.asarray(self.bmi_class_edges), np.asarray(bmi_value, float),
+                            side="right")
+        names = np.array([f"{s}_{label}" for s in "FM" for label in self.bmi_class_labels])
+        return names[np.asarray(sex_code, int) * len(self.bmi_class_labels) + i]
+
 
 def available():
     """Names of the parameter sets in data/parameters.csv."""

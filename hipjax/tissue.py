@@ -74,7 +74,7 @@ class SpringConstants(NamedTuple):
     d2: jax.Array
     k2: jax.Array
     k3: jax.Array
-    offset: jax.Array  # k2 ramp(-d1) + k3 ramp(-d2): makes F_s(0) = 0 exactly
+    offset: jax.Array | None  # k2 ramp(-d1) + k3 ramp(-d2): F_s(0) = 0 exactly (smooth)
 
 
 def spring_constants(inputs, width=None):
@@ -83,6 +83,10 @@ def spring_constants(inputs, width=None):
     d2 = inputs.threshold_2 * inputs.thickness_m
     k2 = (inputs.stage2_factor - 1.0) * k
     k3 = (inputs.stage3_factor - inputs.stage2_factor) * k
+    if width is None:
+        # ramp(-d) = 0 for d >= 0, and d1, d2 are non-negative fractions of a
+        # positive thickness: no offset to carry (one array less per step).
+        return SpringConstants(k, d1, d2, k2, k3, None)
     offset = k2 * _ramp(-d1, width)[0] + k3 * _ramp(-d2, width)[0]
     return SpringConstants(k, d1, d2, k2, k3, offset)
 
@@ -105,7 +109,10 @@ def spring(d, inputs, width=None, law="nested", constants=None):
     c = spring_constants(inputs, width) if constants is None else constants
     r1, g1 = _ramp(d - c.d1, width)
     r2, g2 = _ramp(d - c.d2, width)
-    return c.k * d + c.k2 * r1 + c.k3 * r2 - c.offset, c.k + c.k2 * g1 + c.k3 * g2
+    fs = c.k * d + c.k2 * r1 + c.k3 * r2
+    if c.offset is not None:
+        fs = fs - c.offset
+    return fs, c.k + c.k2 * g1 + c.k3 * g2
 
 
 def _stage_spring(d, inputs, width):
