@@ -123,7 +123,7 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
     deflection = res["max_floor_deflection_m"].astype(float)
     out["max_floor_deflection_m"] = np.where(rigid, 0.0, deflection)
     if gradients:
-        grads = np.asarray(model.peak_gradients(inputs, cfg), float)
+        grads = devices.gradients_chunked(inputs, cfg, progress=progress).astype(float)
         for j, name in enumerate(GRADIENT_COLUMNS):
             column = grads[:, j]
             if name == "floor_stiffness_N_per_m":

@@ -71,7 +71,7 @@ def default_chunk(dtype):
 
 def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devices=None,
                      progress=None, fields=FIELDS):
-    """Results (numpy arrays) for any number of subjects, chunk by chunk.
+    """Results (a dict of numpy arrays) for any number of subjects, chunk by chunk.
 
     Each call holds chunk_size subjects per device (default: sized to stay in
     cache, `default_chunk`), sharded over all local devices; the last chunk is
@@ -80,6 +80,26 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
     the number of subjects beyond the outputs. progress: None (on a terminal
     only), True or False.
     """
+    def run(chunk):
+        res = model.simulate_batch(chunk, cfg)
+        return {f: getattr(res, f) for f in fields}
+
+    return map_chunked(run, inputs, chunk_size=chunk_size, devices=devices, progress=progress)
+
+
+def gradients_chunked(inputs: ModelInputs, cfg, fields=model.GRADIENT_FIELDS, *,
+                      mode="forward", chunk_size=DEFAULT_CHUNK, devices=None, progress=None):
+    """model.peak_gradients for any number of subjects, chunked like simulate_chunked."""
+    return map_chunked(lambda chunk: model.peak_gradients(chunk, cfg, fields, mode), inputs,
+                       chunk_size=chunk_size, devices=devices, progress=progress)
+
+
+def map_chunked(fn, inputs: ModelInputs, *, chunk_size=DEFAULT_CHUNK, devices=None,
+                progress=None):
+    """fn(chunk of ModelInputs) -> pytree of arrays with the subject axis first,
+    applied chunk by chunk over all local devices (and, in a multi-process run,
+    over this process's share; the shares are gathered to every process).
+    Returns the same pytree of numpy arrays for all subjects."""
     devices = list(devices or jax.local_devices())
     inputs = ModelInputs(*(np.asarray(x) for x in inputs))
     if chunk_size is None:
@@ -88,29 +108,27 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
         raise ValueError(f"chunk_size {chunk_size} must be >= 1")
     show = sys.stderr.isatty() if progress is None else progress
     if jax.process_count() > 1:
-        return _distributed(inputs, cfg, chunk_size, show, fields)
-    return _local(inputs, cfg, chunk_size, devices, show, fields)
+        return _distributed(fn, inputs, chunk_size, show)
+    return _local(fn, inputs, chunk_size, devices, show)
 
 
-def _local(inputs, cfg, chunk_size, devices, show, fields):
+def _local(fn, inputs, chunk_size, devices, show):
     n = inputs.effective_mass_kg.shape[0]
     if n <= SMALL_BATCH and n <= chunk_size:
         # One call, unpadded: padding a handful of subjects to a full chunk
         # would cost more than the dispatch it saves.
-        res = model.simulate_batch(jax.device_put(inputs, devices[0]), cfg)
-        return {f: np.asarray(getattr(res, f)) for f in fields}
+        return jax.tree.map(np.asarray, fn(jax.device_put(inputs, devices[0])))
     per_device = min(chunk_size, -(-n // len(devices)))
     per_call = per_device * len(devices)
     mesh = Mesh(np.array(devices), ("subjects",))
     sharding = NamedSharding(mesh, PartitionSpec("subjects"))
-    out = {f: [] for f in fields}
+    parts = []
     t0 = time.perf_counter()
     pending = []
 
     def collect():
-        start, stop, res = pending.pop(0)
-        for f in fields:
-            out[f].append(np.asarray(getattr(res, f))[: stop - start])
+        start, stop, out = pending.pop(0)
+        parts.append(jax.tree.map(lambda x: np.asarray(x)[: stop - start], out))
         if show:
             rate = stop / (time.perf_counter() - t0)
             print(f"\r{stop:,}/{n:,} subjects  {rate:,.0f}/s", end="", file=sys.stderr,
@@ -119,32 +137,37 @@ def _local(inputs, cfg, chunk_size, devices, show, fields):
     for start in range(0, n, per_call):
         stop = min(start + per_call, n)
         chunk = _pad(ModelInputs(*(x[start:stop] for x in inputs)), per_call)
-        pending.append((start, stop, model.simulate_batch(jax.device_put(chunk, sharding), cfg)))
+        pending.append((start, stop, fn(jax.device_put(chunk, sharding))))
         if len(pending) > 1:  # keep one call queued behind the running one
             collect()
     while pending:
         collect()
     if show:
         print(file=sys.stderr)
-    return {f: np.concatenate(v) for f, v in out.items()}
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
 
 
-def _distributed(inputs, cfg, chunk_size, show, fields):
-    """Each process simulates its slice; the slices are gathered to all."""
+def _distributed(fn, inputs, chunk_size, show):
+    """Each process computes its slice; the slices are gathered to all."""
     from jax.experimental import multihost_utils
 
     n = inputs.effective_mass_kg.shape[0]
     start, stop = process_slice(n)
     per = -(-n // jax.process_count())
-    mine = ModelInputs(*(x[start:stop] for x in inputs))
-    local = _local(mine, cfg, chunk_size, jax.local_devices(), show, fields) \
-        if stop > start else {f: np.zeros(0) for f in fields}
-    out = {}
-    for f in fields:
-        padded = np.full(per, np.nan)
-        padded[: stop - start] = local[f]
-        gathered = np.asarray(multihost_utils.process_allgather(padded, tiled=True))
-        keep = np.concatenate([np.arange(i * per, min((i + 1) * per, n))
-                               for i in range(jax.process_count())]) if n else np.zeros(0, int)
-        out[f] = gathered[keep].astype(bool) if f == "peak_reached" else gathered[keep]
-    return out
+    # Every process needs the output structure, even one with no subjects.
+    probe = jax.eval_shape(fn, ModelInputs(*(jax.ShapeDtypeStruct((1,), x.dtype)
+                                             for x in inputs)))
+    if stop > start:
+        mine = ModelInputs(*(x[start:stop] for x in inputs))
+        local = _local(fn, mine, chunk_size, jax.local_devices(), show)
+    else:
+        local = jax.tree.map(lambda s: np.zeros((0,) + s.shape[1:], s.dtype), probe)
+    keep = np.concatenate([np.arange(i * per, min((i + 1) * per, n))
+                           for i in range(jax.process_count())]) if n else np.zeros(0, int)
+
+    def gather(x):
+        padded = np.zeros((per,) + x.shape[1:], x.dtype)
+        padded[: stop - start] = x
+        return np.asarray(multihost_utils.process_allgather(padded, tiled=True))[keep]
+
+    return jax.tree.map(gather, local)

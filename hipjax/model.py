@@ -4,6 +4,7 @@ Defaults (time step, smoothing width, Newton iterations) come from the
 convergence study in benchmarks/convergence.py; its numbers are in the README.
 """
 
+import functools
 import math
 
 import jax
@@ -23,13 +24,23 @@ GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
 _batched = jax.jit(jax.vmap(simulate, in_axes=(0, None)), static_argnums=1)
 
 
-def _peak_of(theta, p, cfg):
-    p = p._replace(**{name: theta[i] for i, name in enumerate(GRADIENT_FIELDS)})
+def _peak_of(theta, p, cfg, fields):
+    p = p._replace(**{name: theta[i] for i, name in enumerate(fields)})
     return simulate(p, cfg).peak_force_N
 
 
-_batched_gradient = jax.jit(jax.vmap(jax.jacfwd(_peak_of), in_axes=(0, 0, None)),
-                            static_argnums=2)
+_GRADIENT_MODES = {
+    # forward mode: one tangent per field, memory independent of the step count
+    "forward": jax.jacfwd,
+    # reverse mode: the scan stores its carry at every step
+    "reverse": jax.grad,
+}
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))
+def _batched_gradient(theta, p, cfg, fields, mode):
+    per_subject = _GRADIENT_MODES[mode](_peak_of)
+    return jax.vmap(per_subject, in_axes=(0, 0, None, None))(theta, p, cfg, fields)
 
 
 def end_time_s(inputs: ModelInputs) -> float:
@@ -79,10 +90,23 @@ def simulate_batch(inputs: ModelInputs, cfg: StepConfig):
     return _batched(inputs, cfg)
 
 
-def peak_gradients(inputs: ModelInputs, cfg: StepConfig) -> jax.Array:
-    """d peak / d (GRADIENT_FIELDS) per subject, shape (n, 6), by forward mode."""
-    theta = jnp.stack([getattr(inputs, f) for f in GRADIENT_FIELDS], axis=-1)
-    return _batched_gradient(theta, inputs, cfg)
+def peak_gradients(inputs: ModelInputs, cfg: StepConfig, fields=GRADIENT_FIELDS,
+                   mode="forward") -> jax.Array:
+    """d peak / d (fields of ModelInputs) per subject, shape (n, len(fields)).
+
+    mode "forward" (default: one JVP per field, memory independent of the
+    number of steps) or "reverse" (one backward pass, memory grows with the
+    steps); both give the exact derivative of the discrete model.
+    """
+    if mode not in _GRADIENT_MODES:
+        raise ValueError(f"mode '{mode}' must be one of {list(_GRADIENT_MODES)}")
+    fields = tuple(fields)
+    unknown = [f for f in fields if f not in ModelInputs._fields or f == "rigid"]
+    if unknown:
+        raise ValueError(f"cannot differentiate with respect to {unknown}; fields are "
+                         f"{[f for f in ModelInputs._fields if f != 'rigid']}")
+    theta = jnp.stack([getattr(inputs, f) for f in fields], axis=-1)
+    return _batched_gradient(theta, inputs, cfg, fields, mode)
 
 
 def cast(inputs: ModelInputs, dtype) -> ModelInputs:

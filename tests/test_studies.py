@@ -75,6 +75,23 @@ def test_chunked_equals_batch_equals_one_by_one():
     np.testing.assert_array_equal(chunked["peak_force_N"], batch)
 
 
+def test_gradients_forward_equals_reverse_and_chunked_equals_batch():
+    frame = population.cohort(7, seed=5).assign(floor=["rigid", "firm", "soft", "semifirm",
+                                                       "semisoft", "rigid", "soft"])
+    inputs, *_ = hipjax.prepare(frame)
+    cfg = model.config(inputs, spring="exact")
+    fields = model.GRADIENT_FIELDS + ("threshold_1", "stage3_factor")
+    fwd = np.asarray(model.peak_gradients(inputs, cfg, fields))
+    rev = np.asarray(model.peak_gradients(inputs, cfg, fields, mode="reverse"))
+    # Two orders of the same chain rule: they differ by rounding only
+    # (measured 6e-15 relative); 1e-10 still catches any missing term.
+    np.testing.assert_allclose(fwd, rev, rtol=1e-10, atol=1e-12 * np.abs(fwd).max())
+    chunked = devices.gradients_chunked(inputs, cfg, fields, chunk_size=3, progress=False)
+    np.testing.assert_array_equal(chunked, fwd)
+    with pytest.raises(ValueError, match="rigid"):
+        model.peak_gradients(inputs, cfg, ("rigid",))
+
+
 def test_sharded_over_two_cpu_devices_equals_unsharded():
     code = f"""
 import sys; sys.path.insert(0, {ROOT!r})
