@@ -115,3 +115,38 @@ def scipy_peak(m, v, k, stt, c, t3, method="LSODA", rtol=1e-6, atol=1e-9):
     ts = np.linspace(0, sol.t[-1], 4001)
     ys = sol.sol(ts)
     return max(force(ys[0, i], ys[1, i]) for i in range(ts.size)), sol.nfev
+
+
+def diffrax_peaks(m, v, k, stt, c, t3, *, solver="Tsit5", rtol=1e-6, t_end=0.1, n_save=2001,
+                  g=9.81):
+    """Peak force of a batch of rigid-floor subjects with diffrax, vmapped.
+
+    Adaptive steps with a PID controller (atol = rtol * 1e-3 m); the force is
+    sampled at n_save evenly spaced times, as hipjax samples it at its steps.
+    Returns (a compiled function of the subject arrays, the arrays) so that
+    compilation can be timed apart from the run.
+    """
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+
+    def force(x, xd, k, stt, c, t3):
+        d1, d2 = 0.1865 * stt, 0.373 * stt
+        fs = k * x + 1.24 * k * jnp.maximum(x - d1, 0.0) + (t3 - 2.24) * k * jnp.maximum(
+            x - d2, 0.0)
+        return jnp.where(x >= 0, jnp.maximum(fs + c * xd, 0.0), 0.0)
+
+    def one(m, v, k, stt, c, t3):
+        def rhs(t, y, args):
+            return jnp.stack([y[1], g - force(y[0], y[1], k, stt, c, t3) / m])
+        ts = jnp.linspace(0.0, t_end, n_save)
+        kind = getattr(diffrax, solver)()
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(rhs), kind, 0.0, t_end, 1e-5, jnp.stack([0.0 * v, v]),
+            saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
+            max_steps=200_000)
+        return jnp.max(force(sol.ys[:, 0], sol.ys[:, 1], k, stt, c, t3))
+
+    fn = jax.jit(jax.vmap(one))
+    return fn, tuple(jnp.asarray(x) for x in (m, v, k, stt, c, t3))

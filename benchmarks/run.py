@@ -1,11 +1,13 @@
 """Benchmarks: hipjax against the ways people compute this today, in one run.
 
-    python benchmarks/run.py [--quick] [--full] [--out benchmarks/RESULTS.md]
+    python benchmarks/run.py [--quick] [--full] [--devices N] [--out benchmarks/RESULTS.md]
 
 Everything is measured in this process, so ratios compare like with like.
 Timings are medians of --repeats runs after a warm-up (compile) run; compile
-time is reported separately. --quick uses tiny sizes (the smoke test runs it);
---full adds N = 1,000,000.
+time is reported separately. hipjax runs through predict's path
+(hipjax.devices: cache-sized chunks over all local devices; --devices sets how
+many CPU devices, default one per core) and also on one device. --quick uses
+tiny sizes (the smoke test runs it); --full adds N = 1,000,000.
 """
 
 import argparse
@@ -21,6 +23,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from hipjax import devices  # noqa: E402  (before JAX starts: see main)
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -30,6 +34,9 @@ import baselines  # noqa: E402
 import reference  # noqa: E402
 from hipjax import model  # noqa: E402
 from hipjax.newmark import ModelInputs  # noqa: E402
+
+GRADIENT_10 = model.GRADIENT_FIELDS + ("threshold_1", "threshold_2", "stage2_factor",
+                                       "stage3_factor")
 
 
 def cohort(n, seed=0, rigid_only=False):
@@ -66,17 +73,17 @@ def timed(fn, repeats):
     return out, first, statistics.median(times)
 
 
-def block(res):
-    return jax.block_until_ready(res.peak_force_N)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--devices", type=int, default=None, help="CPU devices (default: all cores)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    devices.use_all_cores(args.devices)
+    all_dev = jax.local_devices()
+    one_dev = all_dev[:1]
     sizes = [1, 100] if args.quick else [1, 100, 10_000] + ([1_000_000] if args.full else [])
     dt = model.DEFAULT_DT_S
     t_end = 0.1
@@ -89,29 +96,68 @@ def main(argv=None):
 
     say(f"# hipjax benchmarks\n\nDate: {time.strftime('%Y-%m-%d')}; machine: "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores "
-        f"({_cpu_model()}); jax {jax.__version__}, {jax.device_count()} device(s); "
-        f"dt = {dt:g} s, {n_steps} steps (t_end = {t_end} s) for every method.\n")
+        f"({_cpu_model()}); jax {jax.__version__}, {len(all_dev)} CPU device(s); "
+        f"dt = {dt:g} s, {n_steps} steps (t_end = {t_end} s) for every method; medians of "
+        f"{args.repeats} runs.\n\nCommand: `python benchmarks/run.py "
+        f"{' '.join(argv if argv is not None else sys.argv[1:])}`\n")
 
-    # 1. hipjax predict path (simulate_batch) at several N, float64 and float32.
-    say("## hipjax simulate_batch (the compiled core of predict)\n")
-    say("| N | dtype | spring | compile+first run (s) | run (s) | subject-steps/s |")
-    say("|---|---|---|---|---|---|")
+    def chunked(inputs, cfg, devs):
+        return devices.simulate_chunked(inputs, cfg, devices=devs, progress=False)
+
+    # 1. hipjax through predict's path, at several N, float64 and float32.
+    say("## hipjax: predict's compiled path (hipjax.devices.simulate_chunked)\n")
+    say("Chunks of 2,048 (float64) or 4,096 (float32) subjects per device, sharded over the "
+        "devices; all five floors mixed in every batch.\n")
+    say("| N | devices | dtype | spring | compile+first run (s) | run (s) | subject-steps/s |")
+    say("|---|---|---|---|---|---|---|")
     hip = {}
+    configs = [("float64", "exact"), ("float64", "smooth"), ("float32", "exact"),
+               ("float32", "smooth")]
     for n in sizes:
-        for dtype in ("float64", "float32"):
-            for spring in ("smooth", "exact"):
-                if dtype == "float32" and spring == "exact":
-                    continue
-                inputs = model.cast(cohort(n), jnp.float64 if dtype == "float64" else jnp.float32)
-                cfg = model.config(inputs, dt=dt, t_end=t_end, spring=spring)
-                cfg = cfg._replace(n_steps=n_steps)
-                res, first, run = timed(lambda: block(model.simulate_batch(inputs, cfg)),
-                                        args.repeats)
-                hip[(n, dtype, spring)] = (run, np.asarray(res))
+        for dtype, spring in configs:
+            if n >= 1_000_000 and spring == "smooth" and dtype == "float32":
+                continue
+            inputs = model.cast(cohort(n), jnp.float64 if dtype == "float64" else jnp.float32)
+            cfg = model.config(inputs, dt=dt, t_end=t_end, spring=spring)._replace(
+                n_steps=n_steps)
+            for devs in ([all_dev, one_dev] if n == 10_000 and len(all_dev) > 1 else [all_dev]):
+                res, first, run = timed(lambda: chunked(inputs, cfg, devs), args.repeats)
+                hip[(n, dtype, spring, len(devs))] = (run, res["peak_force_N"])
                 rate = n * n_steps / run
-                say(f"| {n} | {dtype} | {spring} | {first:.2f} | {run:.4f} | {rate:.3g} |")
+                say(f"| {n:,} | {len(devs)} | {dtype} | {spring} | {first:.2f} | {run:.4f} | "
+                    f"{rate:.3g} |")
 
-    # 2. accuracy of each against the SciPy reference on a few rigid subjects.
+    # The public predict, DataFrame in and out (validation and output included).
+    say("\n## hipjax.predict end to end (DataFrame in, DataFrame out)\n")
+    say("| N | devices | dtype | steps (own end time) | first call (s) | run (s) | "
+        "subject-steps/s |")
+    say("|---|---|---|---|---|---|---|")
+    from hipjax import population
+    for n in [s for s in sizes if s >= 100]:
+        frame = population.cohort(n, seed=0).assign(
+            floor=np.array(["rigid", "firm", "semifirm", "semisoft", "soft"])[np.arange(n) % 5])
+        for dtype in ("float64", "float32"):
+            inputs, *_ = hipjax.prepare(frame)
+            steps = model.config(inputs).n_steps
+            _, first, run = timed(lambda: hipjax.predict(frame, dtype=dtype, progress=False),
+                                  args.repeats)
+            say(f"| {n:,} | {len(all_dev)} | {dtype} | {steps} | {first:.2f} | {run:.3f} | "
+                f"{n * steps / run:.3g} |")
+
+    # 2. compile time of one chunk, apart from running it.
+    say("\n## Compile time of predict's kernel (one chunk shape)\n")
+    say("| dtype | spring | trace+lower (s) | compile (s) |")
+    say("|---|---|---|---|")
+    for dtype, spring in configs[:2]:
+        inputs = model.cast(cohort(devices.default_chunk(np.float64), seed=9), jnp.float64)
+        cfg = model.config(inputs, dt=dt, t_end=t_end * 1.01, spring=spring)  # fresh shape
+        t0 = time.perf_counter()
+        lowered = model._batched.lower(inputs, cfg)
+        t1 = time.perf_counter()
+        lowered.compile()
+        say(f"| {dtype} | {spring} | {t1 - t0:.2f} | {time.perf_counter() - t1:.2f} |")
+
+    # 3. accuracy of each against the SciPy reference on a few rigid subjects.
     say("\n## Accuracy and speed against other methods (rigid floor subjects)\n")
     n_acc = 3 if args.quick else 8
     sub = cohort(n_acc, seed=1, rigid_only=True)
@@ -119,76 +165,97 @@ def main(argv=None):
                                           sub.stiffness_N_per_m[i], sub.thickness_m[i],
                                           sub.damping_N_s_per_m[i], 2.74)[0]
                      for i in range(n_acc)])
-    cfg = model.config(sub, dt=dt, t_end=t_end)._replace(n_steps=n_steps)
-    res, _, t_hip = timed(lambda: block(model.simulate_batch(sub, cfg)), args.repeats)
-    err_hip = np.max(np.abs(np.asarray(res) / refs - 1))
-    say("| method | time per subject (s) | max rel. error vs reference | ratio to hipjax |")
-    say("|---|---|---|---|")
-    per_hip = t_hip / n_acc
-    say(f"| hipjax (batch of {n_acc}) | {per_hip:.2e} | {err_hip:.1e} | 1 |")
-    n_np = 100 if args.quick else 10_000
-    big = cohort(n_np, seed=2)
+    cfg = model.config(sub, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
+    err_hip = np.max(np.abs(chunked(sub, cfg, one_dev)["peak_force_N"] / refs - 1))
+    n_ref = 100 if args.quick else 10_000
+    per = {k: hip[(n_ref, "float64", "exact", k)][0] / n_ref
+           for k in (len(all_dev), 1) if (n_ref, "float64", "exact", k) in hip}
+    per_all, per_one = per[len(all_dev)], per.get(1, per[len(all_dev)])
+    say(f"hipjax's error (float64, exact spring, dt {dt:g} s) on these subjects: "
+        f"{err_hip:.1e}. Its time per subject is taken from the N = {n_ref:,} run above: "
+        f"{per_all:.2e} s on {len(all_dev)} device(s), {per_one:.2e} s on 1.\n")
+    say("| method | time per subject (s) | max rel. error vs reference | "
+        f"ratio to hipjax ({len(all_dev)} devices) | ratio to hipjax (1 device) |")
+    say("|---|---|---|---|---|")
+
+    def row(name, t, err):
+        say(f"| {name} | {t:.2e} | {err} | {t / per_all:.0f} | {t / per_one:.0f} |")
+
+    big = cohort(n_ref, seed=2)
     a = [np.asarray(x) for x in big]
     t0 = time.perf_counter()
     peaks_np = baselines.numpy_newmark(*a[:5], a[8], a[9], a[10], a[11], a[12], dt=dt,
                                        n_steps=n_steps)
-    t_np = time.perf_counter() - t0
+    t_np = (time.perf_counter() - t0) / n_ref
     cfg_big = model.config(big, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
-    peaks_j = np.asarray(block(model.simulate_batch(big, cfg_big)))
-    t_j = hip.get((n_np, "float64", "exact"), (None,))[0]
-    if t_j is None:
-        _, _, t_j = timed(lambda: block(model.simulate_batch(big, cfg_big)), args.repeats)
-    say(f"| NumPy vectorised, N={n_np} (same scheme, exact spring) | {t_np / n_np:.2e} | "
-        f"agrees with hipjax exact to {np.max(np.abs(peaks_np / peaks_j - 1)):.1e} | "
-        f"{t_np / t_j:.1f} (vs hipjax exact, same N) |")
+    peaks_j = chunked(big, cfg_big, all_dev)["peak_force_N"]
+    row(f"NumPy vectorised over {n_ref:,} subjects, loop over steps (same scheme)", t_np,
+        f"agrees with hipjax to {np.max(np.abs(peaks_np / peaks_j - 1)):.1e}")
     t0 = time.perf_counter()
     pk = [baselines.scalar_newmark(float(sub.effective_mass_kg[i]), float(sub.velocity_m_s[i]),
                                    float(sub.stiffness_N_per_m[i]), float(sub.thickness_m[i]),
                                    float(sub.damping_N_s_per_m[i]), 2.74, dt=dt,
                                    n_steps=n_steps) for i in range(n_acc)]
-    t_sc = (time.perf_counter() - t0) / n_acc
-    say(f"| Python scalar loop | {t_sc:.2e} | {np.max(np.abs(np.array(pk) / refs - 1)):.1e} | "
-        f"{t_sc / per_hip:.0f} |")
-    for method, tol in (("LSODA", 1e-6), ("RK45", 1e-6), ("LSODA", 1e-9)):
+    row("Python scalar loop (same scheme)", (time.perf_counter() - t0) / n_acc,
+        f"{np.max(np.abs(np.array(pk) / refs - 1)):.1e}")
+    for method, tol in (("LSODA", 1e-6), ("LSODA", 1e-7), ("LSODA", 1e-8), ("LSODA", 1e-9),
+                        ("RK45", 1e-6), ("RK45", 1e-8)):
         t0 = time.perf_counter()
         pk = [baselines.scipy_peak(float(sub.effective_mass_kg[i]), float(sub.velocity_m_s[i]),
                                    float(sub.stiffness_N_per_m[i]), float(sub.thickness_m[i]),
                                    float(sub.damping_N_s_per_m[i]), 2.74, method=method,
                                    rtol=tol, atol=tol * 1e-3)[0] for i in range(n_acc)]
-        t_sp = (time.perf_counter() - t0) / n_acc
-        say(f"| SciPy solve_ivp {method} rtol {tol:g} | {t_sp:.2e} | "
-            f"{np.max(np.abs(np.array(pk) / refs - 1)):.1e} | {t_sp / per_hip:.0f} |")
-    say("\ndiffrax: not installed (optional extra), not measured.")
+        row(f"SciPy solve_ivp {method} rtol {tol:g}, per subject", (time.perf_counter() - t0)
+            / n_acc, f"{np.max(np.abs(np.array(pk) / refs - 1)):.1e}")
+    try:
+        import diffrax  # noqa: F401
+    except ImportError:
+        say("\ndiffrax: not installed (`pip install diffrax`), not measured.")
+    else:
+        reps = 4 if args.quick else 125
+        arrays = [np.tile(np.asarray(x), reps) for x in
+                  (sub.effective_mass_kg, sub.velocity_m_s, sub.stiffness_N_per_m,
+                   sub.thickness_m, sub.damping_N_s_per_m, sub.stage3_factor)]
+        for solver, tol in (("Tsit5", 1e-6), ("Tsit5", 1e-8), ("Kvaerno5", 1e-6)):
+            fn, xs = baselines.diffrax_peaks(*arrays, solver=solver, rtol=tol, t_end=t_end,
+                                             n_save=n_steps + 1)
+            pk, first, run = timed(lambda: jax.block_until_ready(fn(*xs)), args.repeats)
+            err = np.max(np.abs(np.asarray(pk)[:n_acc] / refs - 1))
+            row(f"diffrax {solver} rtol {tol:g}, vmapped over {len(xs[0])} subjects "
+                f"(compile {first - run:.1f} s)", run / len(xs[0]), f"{err:.1e}")
 
-    # 3. gradients relative to one forward pass.
-    say("\n## Gradients (per batch, relative to one forward pass)\n")
+    # 4. gradients relative to one forward pass, same path and devices.
+    say("\n## Gradients of the peak per subject (same chunks and devices as the forward "
+        "pass)\n")
     n_g = 100 if args.quick else 10_000
     g_in = cohort(n_g, seed=3)
-    cfg_g = model.config(g_in, dt=dt, t_end=t_end)._replace(n_steps=n_steps)
-    _, _, t_fwd = timed(lambda: block(model.simulate_batch(g_in, cfg_g)), args.repeats)
-    say(f"forward pass, N = {n_g}: {t_fwd:.3f} s\n")
-    say("| gradient | parameters | time (s) | ratio to forward |")
-    say("|---|---|---|---|")
-    names = list(model.GRADIENT_FIELDS)
-    for n_par in (4,) if args.quick else (4, 6):
-        fields = names[:n_par]
+    cfg_g = model.config(g_in, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
+    _, _, t_fwd = timed(lambda: chunked(g_in, cfg_g, all_dev), args.repeats)
+    chunk_in = ModelInputs(*(x[: devices.default_chunk(np.float64)] for x in g_in))
+    say(f"forward pass, N = {n_g:,}: {t_fwd:.3f} s. Memory: XLA's temporary buffers for one "
+        f"chunk of {len(chunk_in[0]):,} subjects (compiled memory analysis), at "
+        f"{n_steps} and {2 * n_steps} steps.\n")
+    say(f"| gradient | parameters | time (s) | ratio to forward | temp memory, {n_steps} "
+        f"steps (MB) | temp memory, {2 * n_steps} steps (MB) |")
+    say("|---|---|---|---|---|---|")
 
-        def peak_sum(theta):
-            p = g_in._replace(**{f: theta[j] for j, f in enumerate(fields)})
-            return jnp.sum(model.simulate_batch(p, cfg_g).peak_force_N)
+    def temp_mb(fn, *xs):
+        return fn.lower(*xs).compile().memory_analysis().temp_size_in_bytes / 1e6
 
-        theta = jnp.stack([getattr(g_in, f) for f in fields])
-        rev = jax.jit(jax.grad(peak_sum))
-        _, _, t_rev = timed(lambda: jax.block_until_ready(rev(theta)), args.repeats)
-        say(f"| reverse (grad of sum over subjects) | {n_par} | {t_rev:.3f} | "
-            f"{t_rev / t_fwd:.1f} |")
-
-        def basis(th, j):
-            return jnp.zeros_like(th).at[j].set(1.0)
-        fwd = jax.jit(lambda th: jnp.stack([jax.jvp(peak_sum, (th,), (basis(th, j),))[1]
-                                            for j in range(n_par)]))
-        _, _, t_f = timed(lambda: jax.block_until_ready(fwd(theta)), args.repeats)
-        say(f"| forward (one JVP per parameter) | {n_par} | {t_f:.3f} | {t_f / t_fwd:.1f} |")
+    mem_fwd = [temp_mb(model._batched, chunk_in, cfg_g._replace(n_steps=k))
+               for k in (n_steps, 2 * n_steps)]
+    say(f"| none (forward pass) | 0 | {t_fwd:.3f} | 1 | {mem_fwd[0]:.1f} | {mem_fwd[1]:.1f} |")
+    for fields in (GRADIENT_10[:4], GRADIENT_10):
+        for mode in ("forward", "reverse"):
+            _, _, t_g = timed(lambda: devices.gradients_chunked(
+                g_in, cfg_g, fields, mode=mode, devices=all_dev, progress=False), args.repeats)
+            theta = jnp.stack([getattr(chunk_in, f) for f in fields], axis=-1)
+            mem = [temp_mb(model._batched_gradient, theta, chunk_in,
+                           cfg_g._replace(n_steps=k, unroll=model.GRADIENT_UNROLL), fields,
+                           mode)
+                   for k in (n_steps, 2 * n_steps)]
+            say(f"| {mode} mode | {len(fields)} | {t_g:.3f} | {t_g / t_fwd:.1f} | "
+                f"{mem[0]:.1f} | {mem[1]:.1f} |")
     text = "\n".join(lines) + "\n"
     if args.out:
         Path(args.out).write_text(text)

@@ -29,6 +29,11 @@ def _peak_of(theta, p, cfg, fields):
     return simulate(p, cfg).peak_force_N
 
 
+# Forward mode, 4 fields, 2,048 subjects, relative to the unroll-4 forward pass:
+# 28.6x with unroll 4 (XLA fuses the tangent chain across the unrolled steps and
+# recomputes it), 14x with 1.
+GRADIENT_UNROLL = 1
+
 _GRADIENT_MODES = {
     # forward mode: one tangent per field, memory independent of the step count
     "forward": jax.jacfwd,
@@ -106,7 +111,7 @@ def peak_gradients(inputs: ModelInputs, cfg: StepConfig, fields=GRADIENT_FIELDS,
         raise ValueError(f"cannot differentiate with respect to {unknown}; fields are "
                          f"{[f for f in ModelInputs._fields if f != 'rigid']}")
     theta = jnp.stack([getattr(inputs, f) for f in fields], axis=-1)
-    return _batched_gradient(theta, inputs, cfg, fields, mode)
+    return _batched_gradient(theta, inputs, cfg._replace(unroll=GRADIENT_UNROLL), fields, mode)
 
 
 def cast(inputs: ModelInputs, dtype) -> ModelInputs:

@@ -58,6 +58,10 @@ class StepConfig(NamedTuple):
     width_m: float | None = 1e-5
     trajectory: bool = False
     spring_law: str = "nested"
+    # Steps per scan iteration. 4 lets XLA fuse the running results of four
+    # steps (1.45x faster forward); differentiated scans do better with 1,
+    # where the tangent chain is not fused across steps (model.peak_gradients).
+    unroll: int = 4
 
 
 class Results(NamedTuple):
@@ -218,7 +222,8 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         out = (t, f, d1, xh1, xf1) if cfg.trajectory else None
         return (new_state, new_res), out
 
-    (_, res), out = jax.lax.scan(body, (state0, res0), jnp.arange(cfg.n_steps), unroll=4)
+    (_, res), out = jax.lax.scan(body, (state0, res0), jnp.arange(cfg.n_steps),
+                                 unroll=cfg.unroll)
     trajectory = None
     if cfg.trajectory:
         t, f, d, xh, xf = out

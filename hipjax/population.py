@@ -91,7 +91,8 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
                         floor_thickness_m=np.sqrt(np.prod(thickness_bounds)))
     inputs, subjects, _, _, params = api.prepare(base, parameter_set=parameter_set)
     cfg = model.config(inputs)
-    cfg = cfg._replace(n_steps=2 * cfg.n_steps)  # softer floors take longer
+    # softer floors take longer; its gradients drive the optimiser
+    cfg = cfg._replace(n_steps=2 * cfg.n_steps, unroll=model.GRADIENT_UNROLL)
     s = Subjects(*map(jnp.asarray, subjects))
     lo = jnp.log(jnp.array([stiffness_bounds[0], thickness_bounds[0]]))
     hi = jnp.log(jnp.array([stiffness_bounds[1], thickness_bounds[1]]))

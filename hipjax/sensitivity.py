@@ -60,8 +60,10 @@ def local(frame, *, parameter_set=None, dt=None, spring="exact"):
     modelled = Subjects(*map(jnp.asarray, subjects))
     rows = []
 
+    grad_cfg = cfg._replace(unroll=model.GRADIENT_UNROLL)
+
     def peak_of(s, p):
-        return model.simulate_batch(resolve(s, p), cfg).peak_force_N
+        return model.simulate_batch(resolve(s, p), grad_cfg).peak_force_N
 
     jvp = jax.jit(lambda s, p, ts, tp: jax.jvp(peak_of, (s, p), (ts, tp))[1])
     zero_p = jax.tree.map(jnp.zeros_like, params)
