@@ -251,7 +251,7 @@ def main(argv=None):
                 g_in, cfg_g, fields, mode=mode, devices=all_dev, progress=False), args.repeats)
             theta = jnp.stack([getattr(chunk_in, f) for f in fields], axis=-1)
             mem = [temp_mb(model._batched_gradient, theta, chunk_in,
-                           cfg_g._replace(n_steps=k, unroll=model.GRADIENT_UNROLL), fields,
+                           model.gradient_config(cfg_g._replace(n_steps=k)), fields,
                            mode)
                    for k in (n_steps, 2 * n_steps)]
             say(f"| {mode} mode | {len(fields)} | {t_g:.3f} | {t_g / t_fwd:.1f} | "

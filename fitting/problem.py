@@ -50,8 +50,7 @@ class Problem:
         w = self.cases["weight"].to_numpy(float) if "weight" in self.cases else np.ones(len(cases))
         self.weights = jnp.asarray(np.nan_to_num(w, nan=1.0))
         # Parameters move the peak time: leave room (and check peak_reached).
-        base = model.config(inputs, dt=dt, spring_law=spring_law)._replace(
-            unroll=model.GRADIENT_UNROLL)  # its gradients drive the fit
+        base = model.gradient_config(model.config(inputs, dt=dt, spring_law=spring_law))
         self.cfg = base._replace(n_steps=int(1.5 * base.n_steps))
         self.lower = jnp.array([float(s.to_z(s.lower)) for s in self.specs])
         self.upper = jnp.array([float(s.to_z(s.upper)) for s in self.specs])

@@ -84,7 +84,18 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
         res = model.simulate_batch(chunk, cfg)
         return {f: getattr(res, f) for f in fields}
 
-    return map_chunked(run, inputs, chunk_size=chunk_size, devices=devices, progress=progress)
+    if not cfg.early_exit:
+        return map_chunked(run, inputs, chunk_size=chunk_size, devices=devices,
+                           progress=progress)
+    # A chunk runs until its slowest subject has unloaded: group subjects of
+    # similar duration (by the end-time bound) so that few wait for one slow
+    # one. Results do not depend on the grouping (tested); this only saves steps.
+    order = np.argsort(model.end_times_s(inputs), kind="stable")
+    inputs = ModelInputs(*(np.asarray(x)[order] for x in inputs))
+    out = map_chunked(run, inputs, chunk_size=chunk_size, devices=devices, progress=progress)
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    return {f: v[back] for f, v in out.items()}
 
 
 def gradients_chunked(inputs: ModelInputs, cfg, fields=model.GRADIENT_FIELDS, *,

@@ -34,6 +34,12 @@ def _peak_of(theta, p, cfg, fields):
 # recomputes it), 14x with 1.
 GRADIENT_UNROLL = 1
 
+def gradient_config(cfg: StepConfig) -> StepConfig:
+    """cfg for a differentiated simulation: a fixed-length scan (reverse mode
+    cannot pass the early-exit while loop) without unrolling."""
+    return cfg._replace(unroll=GRADIENT_UNROLL, early_exit=False)
+
+
 _GRADIENT_MODES = {
     # forward mode: one tangent per field, memory independent of the step count
     "forward": jax.jacfwd,
@@ -48,6 +54,19 @@ def _batched_gradient(theta, p, cfg, fields, mode):
     return jax.vmap(per_subject, in_axes=(0, 0, None, None))(theta, p, cfg, fields)
 
 
+def end_times_s(inputs: ModelInputs) -> np.ndarray:
+    """Per subject, a time past its maximum compression (see end_time_s)."""
+    k = np.asarray(inputs.stiffness_N_per_m, float)
+    k_f = np.asarray(inputs.floor_stiffness_N_per_m, float)
+    rigid = np.asarray(inputs.rigid, bool)
+    k_series = np.where(rigid, k, k * k_f / (k + k_f))
+    m = np.asarray(inputs.effective_mass_kg, float)
+    v = np.asarray(inputs.velocity_m_s, float)
+    g = np.asarray(inputs.gravity_m_s2, float)
+    w = np.sqrt(k_series / m)
+    return END_TIME_SAFETY * (np.pi - np.arctan(v * w / g)) / w
+
+
 def end_time_s(inputs: ModelInputs) -> float:
     """An end time past every subject's maximum compression.
 
@@ -57,16 +76,7 @@ def end_time_s(inputs: ModelInputs) -> float:
     damping both make the real maximum come earlier. A safety factor covers the
     floor's own dynamics, and `peak_reached` checks the outcome.
     """
-    k = np.asarray(inputs.stiffness_N_per_m, float)
-    k_f = np.asarray(inputs.floor_stiffness_N_per_m, float)
-    rigid = np.asarray(inputs.rigid, bool)
-    k_series = np.where(rigid, k, k * k_f / (k + k_f))
-    m = np.asarray(inputs.effective_mass_kg, float)
-    v = np.asarray(inputs.velocity_m_s, float)
-    g = np.asarray(inputs.gravity_m_s2, float)
-    w = np.sqrt(k_series / m)
-    t = (np.pi - np.arctan(v * w / g)) / w
-    return END_TIME_SAFETY * float(np.max(t))
+    return float(np.max(end_times_s(inputs)))
 
 
 def config(inputs, *, dt=None, t_end=None, scheme="monolithic", newton_iterations=None,
@@ -111,7 +121,7 @@ def peak_gradients(inputs: ModelInputs, cfg: StepConfig, fields=GRADIENT_FIELDS,
         raise ValueError(f"cannot differentiate with respect to {unknown}; fields are "
                          f"{[f for f in ModelInputs._fields if f != 'rigid']}")
     theta = jnp.stack([getattr(inputs, f) for f in fields], axis=-1)
-    return _batched_gradient(theta, inputs, cfg._replace(unroll=GRADIENT_UNROLL), fields, mode)
+    return _batched_gradient(theta, inputs, gradient_config(cfg), fields, mode)
 
 
 def cast(inputs: ModelInputs, dtype) -> ModelInputs:

@@ -62,6 +62,14 @@ class StepConfig(NamedTuple):
     # steps (1.45x faster forward); differentiated scans do better with 1,
     # where the tangent chain is not fused across steps (model.peak_gradients).
     unroll: int = 4
+    # Stop a subject once its compression has fallen below half its maximum
+    # (checked every EXIT_BLOCK steps; its results no longer change, tested).
+    # Reverse-mode AD cannot pass a while loop: differentiated paths set False.
+    early_exit: bool = True
+
+
+EXIT_BLOCK = 64
+UNLOADED = 0.9  # stop when compression < UNLOADED * max compression
 
 
 class Results(NamedTuple):
@@ -182,7 +190,9 @@ def initial_state(p):
 
 
 def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
-    """Integrate one subject from first contact to cfg.n_steps * cfg.dt.
+    """Integrate one subject from first contact to cfg.n_steps * cfg.dt (or,
+    with cfg.early_exit, until its compression has fallen below half its
+    maximum on the way out, whichever comes first).
 
     The peak includes F(0+) = c v. `peak_reached` is True when the compression
     has passed its maximum by the end: after that the tissue unloads, and (for a
@@ -222,8 +232,26 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         out = (t, f, d1, xh1, xf1) if cfg.trajectory else None
         return (new_state, new_res), out
 
-    (_, res), out = jax.lax.scan(body, (state0, res0), jnp.arange(cfg.n_steps),
-                                 unroll=cfg.unroll)
+    carry0 = (state0, res0)
+    if cfg.early_exit and not cfg.trajectory and cfg.n_steps % EXIT_BLOCK == 0:
+        # Blocks of EXIT_BLOCK steps until this subject has unloaded. Under
+        # vmap the loop runs until the last subject of the batch is done and
+        # holds the others where they stopped, so a subject's results do not
+        # depend on its batch.
+        def unloading(carry):
+            (_, res), k = carry
+            return (k < cfg.n_steps // EXIT_BLOCK) & ~(res[4] < UNLOADED * res[2])
+
+        def block(carry):
+            c, k = carry
+            c, _ = jax.lax.scan(body, c, k * EXIT_BLOCK + jnp.arange(EXIT_BLOCK),
+                                unroll=cfg.unroll)
+            return c, k + 1
+
+        (_, res), _ = jax.lax.while_loop(unloading, block, (carry0, jnp.asarray(0)))
+        out = None
+    else:
+        (_, res), out = jax.lax.scan(body, carry0, jnp.arange(cfg.n_steps), unroll=cfg.unroll)
     trajectory = None
     if cfg.trajectory:
         t, f, d, xh, xf = out

@@ -92,7 +92,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     inputs, subjects, _, _, params = api.prepare(base, parameter_set=parameter_set)
     cfg = model.config(inputs)
     # softer floors take longer; its gradients drive the optimiser
-    cfg = cfg._replace(n_steps=2 * cfg.n_steps, unroll=model.GRADIENT_UNROLL)
+    cfg = model.gradient_config(cfg._replace(n_steps=2 * cfg.n_steps))
     s = Subjects(*map(jnp.asarray, subjects))
     lo = jnp.log(jnp.array([stiffness_bounds[0], thickness_bounds[0]]))
     hi = jnp.log(jnp.array([stiffness_bounds[1], thickness_bounds[1]]))

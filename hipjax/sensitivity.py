@@ -60,7 +60,7 @@ def local(frame, *, parameter_set=None, dt=None, spring="exact"):
     modelled = Subjects(*map(jnp.asarray, subjects))
     rows = []
 
-    grad_cfg = cfg._replace(unroll=model.GRADIENT_UNROLL)
+    grad_cfg = model.gradient_config(cfg)
 
     def peak_of(s, p):
         return model.simulate_batch(resolve(s, p), grad_cfg).peak_force_N

@@ -25,3 +25,33 @@ def inputs(m, v, k, stt, c, t3=2.74, floor=None, s2=2.24, g=9.81):
         zeta, rigid = cf / (2 * np.sqrt(kf * mf)), False
     values = (m, v, k, stt, c, 0.1865, 0.373, s2, t3, mf, kf, zeta, rigid, g)
     return ModelInputs(*map(jnp.asarray, values))
+
+
+def random_batch(n, seed=0):
+    """n subjects spread over and past the model's input range: BMI 15-42, both
+    sexes' regressions, damping 50-2000 N s/m, impact 0.5-5 m/s, third stage
+    2.74 or 3.36, all catalogue floors plus custom ones from 20 to 2000 kN/m."""
+    rng = np.random.default_rng(seed)
+    male = rng.integers(0, 2, n) == 1
+    bmi = rng.uniform(15, 42, n)
+    k = np.where(male, 395.6e3 * bmi**-0.755, 1935.6e3 * bmi**-1.4)
+    stt = np.maximum(np.where(male, 3.8429 * bmi - 45.254, 2.4991 * bmi - 14.189), 2.0) * 1e-3
+    m = rng.uniform(10, 60, n)
+    v = rng.uniform(0.5, 5.0, n)
+    c = np.exp(rng.uniform(np.log(50), np.log(2000), n))
+    t3 = rng.choice([2.74, 3.36], n)
+    kind = rng.integers(0, 6, n)  # 0 rigid, 1-4 catalogue, 5 custom
+    names = ["firm", "semifirm", "semisoft", "soft"]
+    kf = np.where(kind == 5, np.exp(rng.uniform(np.log(2e4), np.log(2e6), n)), 1.0)
+    t = np.where(kind == 5, rng.uniform(0.005, 0.15, n), 1.0)
+    for i, name in enumerate(names, start=1):
+        kf = np.where(kind == i, FLOORS[name][0], kf)
+        t = np.where(kind == i, FLOORS[name][1], t)
+    rigid = kind == 0
+    mf = np.where(rigid, 1.0, AREA * RHO * t)
+    kf = np.where(rigid, 1.0, kf)
+    zeta = np.where(rigid, 0.0, rng.uniform(0.0, 0.5, n))
+    ones = np.ones(n)
+    values = (m, v, k, stt, c, 0.1865 * ones, 0.373 * ones, 2.24 * ones, t3, mf, kf, zeta,
+              rigid, 9.81 * ones)
+    return ModelInputs(*map(jnp.asarray, values))

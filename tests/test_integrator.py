@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import reference
+import helpers
 from helpers import floor_tuple, inputs
-from hipjax import model
+from hipjax import devices, model
 from hipjax.newmark import StepConfig, simulate
 
 run = jax.jit(simulate, static_argnums=1)
@@ -138,3 +139,24 @@ def test_partitioned_converges_to_monolithic():
         gaps.append(abs(part - mono) / mono)
     assert all(a > b for a, b in zip(gaps, gaps[1:])), gaps
     assert gaps[-1] < 2e-3
+
+
+@pytest.mark.parametrize("spring,law,dtype", [("exact", "nested", "float64"),
+                                              ("smooth", "nested", "float64"),
+                                              ("exact", "stage", "float64"),
+                                              ("exact", "nested", "float32")])
+def test_early_exit_changes_no_result(spring, law, dtype):
+    # A subject stops once its compression is below 90 % of its maximum on the
+    # way out. Against running every subject to the end time, on 3,000 subjects
+    # spread past the input range (floors 20-2000 kN/m, damping 50-2000 N s/m,
+    # floor damping ratio 0-0.5), nothing may change: the same arithmetic runs
+    # up to the stop, so equality is exact, not within a tolerance.
+    p = model.cast(helpers.random_batch(3000, seed=7), dtype)
+    cfg = model.config(p, spring=spring, spring_law=law)
+    full = devices.simulate_chunked(p, cfg._replace(early_exit=False), progress=False)
+    early = devices.simulate_chunked(p, cfg, progress=False)
+    # Most subjects stop early (the test is about them); a few heavily
+    # overdamped ones creep to the static compression and run to the end.
+    assert full["peak_reached"].mean() > 0.95
+    for field, values in full.items():
+        np.testing.assert_array_equal(early[field], values, err_msg=field)
