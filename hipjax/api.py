@@ -94,7 +94,7 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
                       f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}; pass a larger "
                       "t_end", PeakNotReachedWarning, stacklevel=2)
         for i in np.flatnonzero(~reached):
-            flags[i].append("peak not reached")
+            flags.setdefault(int(i), []).append("peak not reached")
 
     out = frame.copy()
     bmi = subjects.mass_kg / subjects.height_m**2
@@ -129,7 +129,10 @@ def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=F
             if name == "floor_stiffness_N_per_m":
                 column = np.where(rigid, np.nan, column)
             out[f"d_peak_d_{name}"] = column
-    out["warnings"] = ["; ".join(f) for f in flags]
+    warnings_column = np.full(len(out), "", dtype=object)
+    for i, messages in flags.items():
+        warnings_column[i] = "; ".join(messages)
+    out["warnings"] = warnings_column
     return out
 
 

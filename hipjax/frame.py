@@ -42,11 +42,24 @@ BMI_RANGE = (17.0, 38.0)
 _SEX = {"f": "F", "female": "F", "m": "M", "male": "M"}
 
 
-def _text(frame, column, default, row_offset=1):
+def _text(frame, column, default):
+    """(distinct stripped values, code of each row): a text column by its
+    distinct values, so that checking and mapping cost O(distinct), not O(rows).
+    An empty or missing cell reads as `default`."""
     if column not in frame:
-        return np.array([default] * len(frame), dtype=object)
-    values = frame[column].astype(object).where(frame[column].notna(), "")
-    return np.array([str(v).strip() or default for v in values], dtype=object)
+        return np.array([default], dtype=object), np.zeros(len(frame), int)
+    codes, uniques = pd.factorize(frame[column], use_na_sentinel=True)
+    values = [str(v).strip() or default for v in uniques] + [default]
+    codes = np.where(codes < 0, len(values) - 1, codes)
+    # Distinct raw values may strip to the same text: merge them, and keep
+    # only the names some row has.
+    names, inverse = np.unique(np.array(values, dtype=object), return_inverse=True)
+    used, codes = np.unique(inverse[codes], return_inverse=True)
+    return names[used], codes.reshape(-1)
+
+
+def _first_row(codes, bad_code):
+    return int(np.argmax(codes == bad_code)) + 1
 
 
 def _numbers(frame, column, source):
@@ -55,7 +68,9 @@ def _numbers(frame, column, source):
         return np.full(len(frame), np.nan), np.zeros(len(frame), bool)
     raw = frame[column]
     values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
-    given = raw.notna().to_numpy() & (raw.astype(str).str.strip() != "").to_numpy()
+    given = raw.notna().to_numpy()
+    if not pd.api.types.is_numeric_dtype(raw.dtype):  # text cells: blank means empty
+        given = given & (raw.astype(str).str.strip() != "").to_numpy()
     bad = given & np.isnan(values)
     if bad.any():
         i = int(np.argmax(bad))
@@ -88,11 +103,11 @@ def check_columns(frame, source, allowed=()):
 def to_subjects(frame, params, *, source="input", allowed=()):
     """Validate a frame of subjects; returns (Subjects of numpy arrays, flags).
 
-    flags is a list (one per row) of warnings, e.g. a BMI outside the range
+    flags is a dict row index -> list of warnings (rows without any are not
+    in it), e.g. a BMI outside the range
     over which the regressions are trusted.
     """
     check_columns(frame, source, allowed)
-    n = len(frame)
     num = {c: _numbers(frame, c, source) for c in RANGES}
     for column in REQUIRED[1:]:
         values, given = num[column]
@@ -101,59 +116,68 @@ def to_subjects(frame, params, *, source="input", allowed=()):
             raise InputError("missing value (required)", source=source, row=i + 1,
                              column=column)
 
-    sex_text = _text(frame, "sex", "")
-    sex = np.empty(n, int)
-    for i, s in enumerate(sex_text):
-        if s.lower() not in _SEX:
-            raise InputError(f"sex '{s}' must be M or F", source=source, row=i + 1,
-                             column="sex")
-        sex[i] = tissue.SEXES[_SEX[s.lower()]]
+    names, codes = _text(frame, "sex", "")
+    sex_of = np.empty(len(names), int)
+    for j, name in enumerate(names):
+        if name.lower() not in _SEX:
+            raise InputError(f"sex '{name}' must be M or F", source=source,
+                             row=_first_row(codes, j), column="sex")
+        sex_of[j] = tissue.SEXES[_SEX[name.lower()]]
+    sex = sex_of[codes]
 
-    fall_text = _text(frame, "fall", "jackknife")
-    fall_code = np.empty(n, int)
-    for i, f in enumerate(fall_text):
-        if f.lower() not in fall.FALLS:
-            raise InputError(f"fall '{f}' must be one of {list(fall.FALLS)}", source=source,
-                             row=i + 1, column="fall")
-        fall_code[i] = fall.FALLS.index(f.lower())
+    names, codes = _text(frame, "fall", "jackknife")
+    fall_of = np.empty(len(names), int)
+    for j, name in enumerate(names):
+        if name.lower() not in fall.FALLS:
+            raise InputError(f"fall '{name}' must be one of {list(fall.FALLS)}", source=source,
+                             row=_first_row(codes, j), column="fall")
+        fall_of[j] = fall.FALLS.index(name.lower())
+    fall_code = fall_of[codes]
     need = {fall.POINTMASS: ("drop_height_m",),
             fall.GIVEN: ("velocity_m_s", "effective_mass_kg")}
-    for i, code in enumerate(fall_code):
-        for column in need.get(code, ()):
+    for code, columns in need.items():
+        for column in columns:
+            missing = (fall_code == code) & ~num[column][1]
             # A point-mass fall with a given velocity needs no drop height.
-            if column == "drop_height_m" and num["velocity_m_s"][1][i]:
-                continue
-            if not num[column][1][i]:
+            if column == "drop_height_m":
+                missing &= ~num["velocity_m_s"][1]
+            if missing.any():
                 raise InputError(f"a '{fall.FALLS[code]}' fall needs {column}", source=source,
-                                 row=i + 1, column=column)
+                                 row=int(np.argmax(missing)) + 1, column=column)
 
     floors = data.load_floors()
     catalogue = {r.floor: r for r in floors.itertuples()}
-    floor_text = _text(frame, "floor", "rigid")
-    rigid = np.zeros(n, bool)
-    k_f, t_f = num["floor_stiffness_N_per_m"][0].copy(), num["floor_thickness_m"][0].copy()
-    for i, name in enumerate(floor_text):
-        name = name.lower()
-        floor_text[i] = name
-        own_k, own_t = num["floor_stiffness_N_per_m"][1][i], num["floor_thickness_m"][1][i]
+    names, codes = _text(frame, "floor", "rigid")
+    names = np.array([name.lower() for name in names], dtype=object)
+    own_k, own_t = num["floor_stiffness_N_per_m"][1], num["floor_thickness_m"][1]
+    k_of, t_of = np.zeros(len(names)), np.zeros(len(names))
+    for j, name in enumerate(names):
+        rows = codes == j
         if name == "custom":
             for column, given in (("floor_stiffness_N_per_m", own_k),
                                   ("floor_thickness_m", own_t)):
-                if not given:
+                if not given[rows].all():
                     raise InputError(f"a custom floor needs {column}", source=source,
-                                     row=i + 1, column=column)
+                                     row=int(np.argmax(rows & ~given)) + 1, column=column)
             continue
         if name not in catalogue:
             raise InputError(f"unknown floor '{name}'; floors are {list(catalogue)} or "
                              "'custom' with floor_stiffness_N_per_m and floor_thickness_m",
-                             source=source, row=i + 1, column="floor")
-        if own_k or own_t:
+                             source=source, row=_first_row(codes, j), column="floor")
+        own = rows & (own_k | own_t)
+        if own.any():
+            i = int(np.argmax(own))
             raise InputError(f"floor '{name}' is a catalogue floor: give floor=custom to set "
                              "its stiffness or thickness", source=source, row=i + 1,
-                             column="floor_stiffness_N_per_m" if own_k else "floor_thickness_m")
-        rigid[i] = name == "rigid"
-        k_f[i] = 0.0 if rigid[i] else catalogue[name].stiffness_N_per_m
-        t_f[i] = 0.0 if rigid[i] else catalogue[name].thickness_m
+                             column="floor_stiffness_N_per_m" if own_k[i]
+                             else "floor_thickness_m")
+        if name != "rigid":
+            k_of[j], t_of[j] = catalogue[name].stiffness_N_per_m, catalogue[name].thickness_m
+    floor_text = names[codes]
+    rigid = floor_text == "rigid"
+    custom = floor_text == "custom"
+    k_f = np.where(custom, num["floor_stiffness_N_per_m"][0], k_of[codes])
+    t_f = np.where(custom, num["floor_thickness_m"][0], t_of[codes])
 
     def value_or(column, default):
         values, given = num[column]
@@ -206,8 +230,8 @@ def to_subjects(frame, params, *, source="input", allowed=()):
             f"BMI {bmi[i]:.2f} gives soft tissue thickness {1e3 * stt[i]:.1f} mm <= 0 for sex "
             f"{s} (the Table 1 line needs BMI > {low:.2f}); give tissue_thickness_m to override",
             source=source, row=i + 1, column="mass_kg")
-    flags = [[] for _ in range(n)]
-    for i, b in enumerate(bmi):
-        if not BMI_RANGE[0] <= b <= BMI_RANGE[1]:
-            flags[i].append(f"bmi {b:.1f} outside {BMI_RANGE[0]:g}-{BMI_RANGE[1]:g}")
+    flags = {}
+    for i in np.flatnonzero((bmi < BMI_RANGE[0]) | (bmi > BMI_RANGE[1])):
+        flags.setdefault(int(i), []).append(
+            f"bmi {bmi[i]:.1f} outside {BMI_RANGE[0]:g}-{BMI_RANGE[1]:g}")
     return subjects, floor_text, flags
