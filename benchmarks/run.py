@@ -118,8 +118,9 @@ def main(argv=None):
             if n >= 1_000_000 and spring == "smooth" and dtype == "float32":
                 continue
             inputs = model.cast(cohort(n), jnp.float64 if dtype == "float64" else jnp.float32)
+            # Fixed length (no early exit): every subject takes all n_steps steps.
             cfg = model.config(inputs, dt=dt, t_end=t_end, spring=spring)._replace(
-                n_steps=n_steps)
+                n_steps=n_steps, early_exit=False)
             for devs in ([all_dev, one_dev] if n == 10_000 and len(all_dev) > 1 else [all_dev]):
                 res, first, run = timed(lambda: chunked(inputs, cfg, devs), args.repeats)
                 hip[(n, dtype, spring, len(devs))] = (run, res["peak_force_N"])
@@ -129,9 +130,14 @@ def main(argv=None):
 
     # The public predict, DataFrame in and out (validation and output included).
     say("\n## hipjax.predict end to end (DataFrame in, DataFrame out)\n")
-    say("| N | devices | dtype | steps (own end time) | first call (s) | run (s) | "
-        "subject-steps/s |")
-    say("|---|---|---|---|---|---|---|")
+    say("A standing-fall cohort (population.cohort) spread over the five floors, at predict's "
+        "defaults: its own end time (the bound below, in steps), early exit once a "
+        "subject has unloaded, validation and output included. The last column divides the "
+        "bound's subject-steps by the wall time: what the run would need without early "
+        "exit.\n")
+    say("| N | devices | dtype | end-time bound (steps) | first call (s) | run (s) | "
+        "subjects/s | bound subject-steps/s |")
+    say("|---|---|---|---|---|---|---|---|")
     from hipjax import population
     for n in [s for s in sizes if s >= 100]:
         frame = population.cohort(n, seed=0).assign(
@@ -142,7 +148,7 @@ def main(argv=None):
             _, first, run = timed(lambda: hipjax.predict(frame, dtype=dtype, progress=False),
                                   args.repeats)
             say(f"| {n:,} | {len(all_dev)} | {dtype} | {steps} | {first:.2f} | {run:.3f} | "
-                f"{n * steps / run:.3g} |")
+                f"{n / run:,.0f} | {n * steps / run:.3g} |")
 
     # 2. compile time of one chunk, apart from running it.
     say("\n## Compile time of predict's kernel (one chunk shape)\n")
