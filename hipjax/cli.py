@@ -1,7 +1,8 @@
 """The `hipjax` command: predict, reproduce, fit, convergence.
 
-One function per subcommand. `population --devices N` asks XLA for N CPU
-devices before JAX starts (hence the lazy imports). `fit` is the one place where hipjax reaches the
+One function per subcommand. Before JAX starts (hence the lazy imports) the
+simulation commands ask XLA for one CPU device per core (`population --devices N`
+for N), so that batches are spread over all cores. `fit` is the one place where hipjax reaches the
 calibration package `fitting`, lazily; the simulator modules never import it.
 """
 

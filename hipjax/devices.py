@@ -26,6 +26,7 @@ from hipjax.newmark import ModelInputs
 DEFAULT_CHUNK = None
 CHUNK_BYTES = 2048 * 8
 SMALL_BATCH = 256  # below this, one unpadded call on one device
+CHUNK_ROUND = 256
 FIELDS = ("peak_force_N", "time_to_peak_s", "max_compression_m", "time_to_max_compression_s",
           "peak_reached", "max_floor_deflection_m")
 
@@ -129,7 +130,12 @@ def _local(fn, inputs, chunk_size, devices, show):
         # One call, unpadded: padding a handful of subjects to a full chunk
         # would cost more than the dispatch it saves.
         return jax.tree.map(np.asarray, fn(jax.device_put(inputs, devices[0])))
-    per_device = min(chunk_size, -(-n // len(devices)))
+    # As few calls as chunk_size allows, balanced: 10,000 subjects on 2 devices
+    # at chunk 4,096 run as 2 calls of 2 x 2,560, not 2 x 4,096 (64 % padding).
+    # Rounding to CHUNK_ROUND keeps the number of distinct shapes (compilations) small.
+    n_calls = -(-n // (chunk_size * len(devices)))
+    per_device = -(-n // (n_calls * len(devices)))
+    per_device = min(-(-per_device // CHUNK_ROUND) * CHUNK_ROUND, max(chunk_size, 1))
     per_call = per_device * len(devices)
     mesh = Mesh(np.array(devices), ("subjects",))
     sharding = NamedSharding(mesh, PartitionSpec("subjects"))
