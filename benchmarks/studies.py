@@ -1,6 +1,7 @@
 """The numbers behind the README's studies section (issue 5's closing note).
 
     python benchmarks/studies.py [--n-cohort 100000] [--n-sobol 1024] [--devices 2]
+    python benchmarks/studies.py --n-cohort 1000000 --devices 2 --only-throughput
 
 Sobol ranking for a standing fall on a rigid and a soft floor, cohort peak-force
 quantiles per floor, the optimised floor, and the cohort throughput.
@@ -35,10 +36,14 @@ def main(argv=None):
     wall = time.perf_counter() - t0
     print(f"cohort of {args.n_cohort:,} on 5 floors, {jax.local_device_count()} device(s): "
           f"{wall:.1f} s ({5 * args.n_cohort / wall:,.0f} subject-floors/s, compile included)")
+    print(summary.to_string(index=False,
+                            float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.1f}"))
+    steps = summary.n * summary.end_time_steps
+    times = ", ".join(f"{f} {t:.1f} s" for f, t in zip(summary.floor, summary.simulation_s))
+    print(f"simulation per floor: {times}; end-time-bound subject-steps/s: "
+          f"{steps.sum() / summary.simulation_s.sum():.3g}")
     if args.only_throughput:
         return 0
-    print(summary.to_string(index=False,
-                            float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.0f}"))
     dist = {"velocity_m_s": ("uniform", 2.5, 4.0), "effective_mass_kg": ("uniform", 20.0, 40.0),
             "tissue_stiffness_N_per_m": ("uniform", 15e3, 60e3),
             "tissue_damping_N_s_per_m": ("uniform", 300.0, 900.0),
