@@ -15,6 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import pandas as pd  # noqa: E402
+
 from hipjax import devices  # noqa: E402
 
 
@@ -32,16 +34,23 @@ def main(argv=None):
 
     cohort = population.cohort(args.n_cohort, seed=0)
     t0 = time.perf_counter()
-    summary, _ = population.peaks_by_floor(cohort, threshold_N=4000, progress=False)
+    parts, seconds = [], []
+    for floor in population.data.load_floors().floor:
+        t1 = time.perf_counter()
+        part, _ = population.peaks_by_floor(cohort, [floor], threshold_N=4000, progress=False)
+        parts.append(part)
+        seconds.append(time.perf_counter() - t1)
     wall = time.perf_counter() - t0
+    summary = pd.concat(parts, ignore_index=True)
+    summary["seconds"] = seconds
     print(f"cohort of {args.n_cohort:,} on 5 floors, {jax.local_device_count()} device(s): "
           f"{wall:.1f} s ({5 * args.n_cohort / wall:,.0f} subject-floors/s, compile included)")
     print(summary.to_string(index=False,
                             float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.1f}"))
     steps = summary.n * summary.end_time_steps
-    times = ", ".join(f"{f} {t:.1f} s" for f, t in zip(summary.floor, summary.simulation_s))
-    print(f"simulation per floor: {times}; end-time-bound subject-steps/s: "
-          f"{steps.sum() / summary.simulation_s.sum():.3g}")
+    times = ", ".join(f"{f} {t:.1f} s" for f, t in zip(summary.floor, summary.seconds))
+    print(f"per floor (validation, compilation and simulation): {times}; "
+          f"end-time-bound subject-steps/s: {steps.sum() / summary.seconds.sum():.3g}")
     if args.only_throughput:
         return 0
     dist = {"velocity_m_s": ("uniform", 2.5, 4.0), "effective_mass_kg": ("uniform", 20.0, 40.0),

@@ -61,14 +61,15 @@ def peaks_by_floor(frame, floors=None, *, threshold_N=None, chunk_size=devices.D
             print(f"floor {name}:", file=sys.stderr)
         t0 = time.perf_counter()
         res = devices.simulate_chunked(inputs, cfg, chunk_size=chunk_size, progress=progress)
-        wall = time.perf_counter() - t0
+        if progress or (progress is None and sys.stderr.isatty()):
+            print(f"floor {name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
         p = res["peak_force_N"]
         peaks[name] = p
         q = np.percentile(p, [5, 25, 50, 75, 95])
         row = {"floor": name, "n": p.size, "mean_N": p.mean(), "p5_N": q[0], "p25_N": q[1],
                "median_N": q[2], "p75_N": q[3], "p95_N": q[4],
                "peak_reached_fraction": float(np.mean(res["peak_reached"])),
-               "end_time_steps": cfg.n_steps, "simulation_s": wall}
+               "end_time_steps": cfg.n_steps}
         if threshold_N is not None:
             row[f"fraction_above_{threshold_N:g}_N"] = float(np.mean(p > threshold_N))
         rows.append(row)
