@@ -81,19 +81,29 @@ def simulate_chunked(inputs: ModelInputs, cfg, *, chunk_size=DEFAULT_CHUNK, devi
     the number of subjects beyond the outputs. progress: None (on a terminal
     only), True or False.
     """
-    def run(chunk):
-        res = model.simulate_batch(chunk, cfg)
-        return {f: getattr(res, f) for f in fields}
-
-    if not cfg.early_exit:
-        return map_chunked(run, inputs, chunk_size=chunk_size, devices=devices,
-                           progress=progress)
-    # A chunk runs until its slowest subject has unloaded: group subjects of
-    # similar duration (by the end-time bound) so that few wait for one slow
-    # one. Results do not depend on the grouping (tested); this only saves steps.
-    order = np.argsort(model.end_times_s(inputs), kind="stable")
-    inputs = ModelInputs(*(np.asarray(x)[order] for x in inputs))
-    out = map_chunked(run, inputs, chunk_size=chunk_size, devices=devices, progress=progress)
+    inputs = ModelInputs(*(np.asarray(x) for x in inputs))
+    # Only for the nested law: under the stage law (force jumps) the shorter
+    # rigid step differs from the general one in the last bit for some
+    # subjects, and the jumps could amplify that.
+    rigid = inputs.rigid.astype(bool) & (cfg.spring_law == "nested")
+    # Rigid-floor subjects go in batches of their own, whose step leaves the
+    # floor out (cfg.rigid_floor). With early exit a chunk runs until its
+    # slowest subject has unloaded, so subjects of similar duration (by the
+    # end-time bound) are grouped. Neither changes any result (tested).
+    key = model.end_times_s(inputs) if cfg.early_exit else np.zeros(rigid.size)
+    order = np.lexsort((key, ~rigid))  # rigid first, then by duration
+    n_rigid = int(rigid.sum())
+    parts = []
+    for part, part_cfg in ((order[:n_rigid], cfg._replace(rigid_floor=True)),
+                           (order[n_rigid:], cfg)):
+        if part.size:
+            def run_part(chunk, part_cfg=part_cfg):
+                res = model.simulate_batch(chunk, part_cfg)
+                return {f: getattr(res, f) for f in fields}
+            parts.append(map_chunked(run_part, ModelInputs(*(x[part] for x in inputs)),
+                                     chunk_size=chunk_size, devices=devices,
+                                     progress=progress))
+    out = {f: np.concatenate([q[f] for q in parts]) for f in fields}
     back = np.empty_like(order)
     back[order] = np.arange(order.size)
     return {f: v[back] for f, v in out.items()}

@@ -97,7 +97,10 @@ def config(inputs, *, dt=None, t_end=None, scheme="monolithic", newton_iteration
         dt=dt, n_steps=n_steps, scheme=scheme,
         newton_iterations=newton_iterations or DEFAULT_NEWTON_ITERATIONS,
         width_m=None if spring == "exact" else float(width_m), trajectory=trajectory,
-        spring_law=spring_law)
+        spring_law=spring_law,
+        # The stage law's force jumps at d1 and d2: there the compression can
+        # dip and recover, and the early-exit test found subjects it changed.
+        early_exit=spring_law == "nested")
 
 
 def simulate_batch(inputs: ModelInputs, cfg: StepConfig):

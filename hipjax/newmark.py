@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from hipjax.floor import damping_N_s_per_m as floor_damping_N_s_per_m
-from hipjax.tissue import contact_force, spring_constants
+from hipjax.tissue import contact_force, spring, spring_constants
 
 SCHEMES = ("monolithic", "partitioned")
 
@@ -63,10 +63,15 @@ class StepConfig(NamedTuple):
     # steps (1.45x faster forward); differentiated scans do better with 1,
     # where the tangent chain is not fused across steps (model.peak_gradients).
     unroll: int = 4
-    # Stop a subject once its compression has fallen below half its maximum
-    # (checked every EXIT_BLOCK steps; its results no longer change, tested).
+    # Stop a subject once its compression is below UNLOADED of a maximum where
+    # F_s(d_max) > M_h g (checked every EXIT_BLOCK steps; results unchanged, tested).
     # Reverse-mode AD cannot pass a while loop: differentiated paths set False.
     early_exit: bool = True
+    # Every subject of the batch is on a rigid floor: the step leaves the floor
+    # degree of freedom out (fewer arrays per step; with the nested law the same
+    # results bit for bit, tested). Set by hipjax.devices, which batches rigid
+    # subjects apart under the nested law.
+    rigid_floor: bool = False
 
 
 EXIT_BLOCK = 64
@@ -143,6 +148,11 @@ def _monolithic(state, p, cfg, sc, hc):
     dt, h = cfg.dt, 0.5 * cfg.dt
     g = p.gravity_m_s2
     h2 = 0.25 * dt * dt
+    if cfg.rigid_floor:
+        # The general expressions with x_f = v_f = a_f = 0, 1/D = 0, E = 0.
+        d0 = x_h + dt * v_h + h2 * a_h
+        q = _solve_q(cfg, a_h, d0, v_h + h * a_h, g, p, sc, hc.inv_m)
+        return g - hc.inv_m * ((g - q) * hc.inv_alpha), jnp.zeros_like(a_h)
     # compression and its rate at the end of the step, as functions of q
     d0 = (x_h - x_f) + dt * (v_h - v_f) + h2 * (a_h - a_f)
     r0 = (v_h - v_f) + h * (a_h - a_f)
@@ -249,9 +259,13 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         a_h1, a_f1 = solve(state, p, cfg, sc, hc)
         x_h, x_f, v_h, v_f, a_h, a_f = state
         xh1, vh1 = _advance(x_h, v_h, a_h, a_h1, cfg.dt)
-        xf1, vf1 = _advance(x_f, v_f, a_f, a_f1, cfg.dt)
+        if cfg.rigid_floor:
+            xf1, vf1 = x_f, v_f
+            d1, dd1 = xh1, vh1
+        else:
+            xf1, vf1 = _advance(x_f, v_f, a_f, a_f1, cfg.dt)
+            d1, dd1 = xh1 - xf1, vh1 - vf1
         new_state = (xh1, xf1, vh1, vf1, a_h1, a_f1)
-        d1, dd1 = xh1 - xf1, vh1 - vf1
         f, _, _ = contact_force(d1, dd1, p, cfg.width_m, cfg.spring_law, sc)
         t = (i + 1).astype(f0.dtype) * dt
         higher = f > res[0]
@@ -262,10 +276,18 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
             jnp.where(deeper, d1, res[2]),
             jnp.where(deeper, t, res[3]),
             d1,
-            jnp.maximum(res[5], xf1),
+            res[5] if cfg.rigid_floor else jnp.maximum(res[5], xf1),
         )
         out = (t, f, d1, xh1, xf1) if cfg.trajectory else None
         return (new_state, new_res), out
+
+    def past_static(res):
+        # F_s(d_max) > M_h g: the condition under which the rigid-floor energy
+        # argument shows that d never again exceeds d_max (README). Without it
+        # (a light body on a soft, heavily damped tissue) gravity can push the
+        # compression past its first maximum: a creep to the static load.
+        fs, _ = spring(res[2], p, cfg.width_m, cfg.spring_law, sc)
+        return fs > p.effective_mass_kg * p.gravity_m_s2
 
     carry0 = (state0, res0)
     if cfg.early_exit and not cfg.trajectory and cfg.n_steps % EXIT_BLOCK == 0:
@@ -274,8 +296,14 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         # holds the others where they stopped, so a subject's results do not
         # depend on its batch.
         def unloading(carry):
-            (_, res), k = carry
-            return (k < cfg.n_steps // EXIT_BLOCK) & ~(res[4] < UNLOADED * res[2])
+            (state, res), k = carry
+            # Unloaded: compression below UNLOADED of a maximum that exceeds
+            # the static load. The second condition also covers light floors
+            # under high tissue damping, where F(0+) = c v throws the floor
+            # down and the compression dips at the very start, long before its
+            # maximum (both cases found by the test on 6,000 subjects).
+            done = (res[4] < UNLOADED * res[2]) & past_static(res)
+            return (k < cfg.n_steps // EXIT_BLOCK) & ~done
 
         def block(carry):
             c, k = carry
@@ -302,7 +330,7 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         time_to_peak_s=res[1],
         max_compression_m=res[2],
         time_to_max_compression_s=res[3],
-        peak_reached=res[4] < res[2],
+        peak_reached=(res[4] < res[2]) & past_static(res),
         max_floor_deflection_m=res[5],
         trajectory=trajectory,
     )

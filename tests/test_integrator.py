@@ -145,15 +145,22 @@ def test_partitioned_converges_to_monolithic():
                                               ("smooth", "nested", "float64"),
                                               ("exact", "stage", "float64"),
                                               ("exact", "nested", "float32")])
-def test_early_exit_changes_no_result(spring, law, dtype):
-    # A subject stops once its compression is below 90 % of its maximum on the
-    # way out. Against running every subject to the end time, on 3,000 subjects
-    # spread past the input range (floors 20-2000 kN/m, damping 50-2000 N s/m,
-    # floor damping ratio 0-0.5), nothing may change: the same arithmetic runs
-    # up to the stop, so equality is exact, not within a tolerance.
-    p = model.cast(helpers.random_batch(3000, seed=7), dtype)
+def test_early_exit_and_rigid_batches_change_no_result(spring, law, dtype):
+    # predict's path (rigid-floor subjects batched apart with the floor left out
+    # of the step, chunks sorted by duration, each subject stopped once its
+    # compression is below 90 % of a maximum above the static load) against one plain batch
+    # run to the end time, on 6,000 subjects spread past the input range
+    # (floors 20-2000 kN/m, damping 50-2000 N s/m, floor damping ratio 0-0.5,
+    # effective mass 10-60 kg): nothing may change. The same arithmetic runs up
+    # to the stop, so equality is exact, not within a tolerance. (This seed has
+    # the light, overdamped subjects whose compression dips at the start and
+    # later creeps past its first maximum: they caught two weaker criteria.)
+    p = model.cast(helpers.random_batch(6000, seed=3), dtype)
     cfg = model.config(p, spring=spring, spring_law=law)
-    full = devices.simulate_chunked(p, cfg._replace(early_exit=False), progress=False)
+    # The stage law (force jumps) runs without early exit or rigid batches.
+    assert cfg.early_exit == (law == "nested")
+    res = model.simulate_batch(p, cfg._replace(early_exit=False))
+    full = {f: np.asarray(getattr(res, f)) for f in devices.FIELDS}
     early = devices.simulate_chunked(p, cfg, progress=False)
     # Most subjects stop early (the test is about them); a few heavily
     # overdamped ones creep to the static compression and run to the end.
