@@ -21,8 +21,9 @@ from hipjax.newmark import ModelInputs
 
 # Subjects per device per call. The step's working set (about 40 arrays of the
 # chunk's length) must stay in the core's L2 cache: on this project's Xeon,
-# float64 runs at 9.8 ns per subject-step at 2,048 and 15.8 ns at 4,096
-# (benchmarks/RESULTS.md). float32 halves the bytes, so it takes twice as many.
+# float64, exact spring, one device: 14.5 / 10.2 / 9.8 / 15.8 ns per
+# subject-step at 512 / 1,024 / 2,048 / 4,096 subjects (a sweep during issue 7,
+# README "Speed"). float32 halves the bytes, so it takes twice as many.
 DEFAULT_CHUNK = None
 CHUNK_BYTES = 2048 * 8
 SMALL_BATCH = 256  # below this, one unpadded call on one device
