@@ -296,7 +296,7 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
         # holds the others where they stopped, so a subject's results do not
         # depend on its batch.
         def unloading(carry):
-            (state, res), k = carry
+            (_, res), k = carry
             # Unloaded: compression below UNLOADED of a maximum that exceeds
             # the static load. The second condition also covers light floors
             # under high tissue damping, where F(0+) = c v throws the floor
