@@ -29,9 +29,10 @@ def _peak_of(theta, p, cfg, fields):
     return simulate(p, cfg).peak_force_N
 
 
-# Forward mode, 4 fields, 2,048 subjects, relative to the unroll-4 forward pass:
-# 28.6x with unroll 4 (XLA fuses the tangent chain across the unrolled steps and
-# recomputes it), 14x with 1.
+# Forward mode, 4 fields, 2,048 subjects, relative to the unroll-4 forward pass
+# (before the implicit Newton derivative): 28.6x with unroll 4 (XLA fuses the
+# tangent chain across the unrolled steps and recomputes it), 14x with 1; 2 and
+# 4 stay slower than 1 with it too.
 GRADIENT_UNROLL = 1
 
 def gradient_config(cfg: StepConfig) -> StepConfig:

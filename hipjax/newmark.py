@@ -236,13 +236,13 @@ def initial_state(p):
 
 def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
     """Integrate one subject from first contact to cfg.n_steps * cfg.dt (or,
-    with cfg.early_exit, until its compression has fallen below half its
-    maximum on the way out, whichever comes first).
+    with cfg.early_exit, until its compression has fallen below UNLOADED of a
+    maximum with F_s(d_max) > M_h g, whichever comes first).
 
     The peak includes F(0+) = c v. `peak_reached` is True when the compression
-    has passed its maximum by the end: after that the tissue unloads, and (for a
-    rigid floor, by the energy argument in the README) no later force can exceed
-    F_s(d_max), which is at most the recorded peak.
+    has passed its maximum by the end and F_s(d_max) > M_h g: then (for a rigid
+    floor, by the energy argument in the README) d never again exceeds d_max,
+    and no later force can exceed F_s(d_max), which is at most the recorded peak.
     """
     solve = _monolithic if cfg.scheme == "monolithic" else _partitioned
     state0, f0 = initial_state(p)

@@ -53,15 +53,16 @@ def peaks_by_floor(frame, floors=None, *, threshold_N=None, chunk_size=devices.D
     threshold; dict floor -> peaks array).
     """
     floors = floors or list(data.load_floors().floor)
+    show = progress or (progress is None and sys.stderr.isatty())
     rows, peaks = [], {}
     for name in floors:
         inputs, *_ = api.prepare(frame.assign(floor=name), parameter_set=parameter_set)
         cfg = model.config(inputs, spring=spring)
-        if progress or (progress is None and sys.stderr.isatty()):
+        if show:
             print(f"floor {name}:", file=sys.stderr)
         t0 = time.perf_counter()
         res = devices.simulate_chunked(inputs, cfg, chunk_size=chunk_size, progress=progress)
-        if progress or (progress is None and sys.stderr.isatty()):
+        if show:
             print(f"floor {name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
         p = res["peak_force_N"]
         peaks[name] = p
