@@ -145,6 +145,8 @@ def contact_force(d, d_dot, inputs, width=None, law="nested", constants=None,
 
     Returns (F, dF/dd, dF/dd') in N, N/m, N s/m.
     """
+    if contact not in CONTACTS:
+        raise ValueError(f"contact '{contact}' must be one of {list(CONTACTS)}")
     fs, ks = spring(d, inputs, width, law, constants)
     c = inputs.damping_N_s_per_m
     if contact == "hunt_crossley":

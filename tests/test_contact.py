@@ -79,3 +79,13 @@ def test_unknown_contact_is_refused():
     p = batch(CASES[0])
     with pytest.raises(ValueError, match="contact"):
         model.config(p, contact="hertz")
+
+
+def test_a_misspelt_contact_law_is_refused():
+    """tissue.contact_force names the valid laws instead of falling back to
+    Kelvin-Voigt."""
+    from hipjax import tissue
+
+    p = inputs(30.0, 3.0, 30000.0, 0.04, 500.0)
+    with pytest.raises(ValueError, match=r"contact 'kelvin' must be one of \['kelvin_voigt'"):
+        tissue.contact_force(jnp.asarray(0.01), jnp.asarray(1.0), p, contact="kelvin")
