@@ -165,7 +165,9 @@ print(json.dumps({{"slice": devices.process_slice(300), "seen": seen,
     for p in procs:
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
-        results.append(json.loads(out.strip().splitlines()[-1]))
+        # The result is the script's one JSON line; the distributed runtime may
+        # log other lines to stdout around it.
+        results.append(json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1]))
     assert [r["slice"] for r in results] == [[0, 150], [150, 300]]
     for r in results:
         # 150 subjects: one unpadded call (below devices.SMALL_BATCH), never all 300.
@@ -255,7 +257,8 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     assert report["method"] == "map" and "draws" not in report
     assert "physical coefficients for 4 targets" in " ".join(report["warnings"])
     assert cli.main(["fit", "--method", "nuts", "--input", str(src), "--chains", "2",
-                     "--draws", "40", "--warmup", "40", "--output", str(fit_nuts)]) == 0
+                     "--draws", "40", "--warmup", "40", "--workers", "1",
+                     "--output", str(fit_nuts)]) == 0
     report = json.loads(fit_nuts.read_text())
     assert len(report["draws"]["tau"]) == 80
     assert {"max_r_hat", "divergences", "min_ess"} <= set(report["diagnostics"])
