@@ -9,18 +9,22 @@ Rows (all in one run, so the ratios compare like with like):
     (fitting.bayes._responses: two stacked tangents per subject) and through
     plain reverse mode;
   - the same for four chains vectorised into one batch (the sampler's shape);
-  - the targets at the calibration's time step against a four times finer one;
-  - with --sample: the sampling time of 4 chains x 1,000 draws after 500 warm-up.
+  - the targets at the calibration's time steps against four times finer ones,
+    over the shipped posterior's range and the prior's;
+  - with --sample: the sampling time of 4 chains x 1,000 draws after 300 warm-up,
+    the chains split over one process per core (bayes.sample's default).
 Times are the median of --repeats calls after one compiling call.
 """
 
 import argparse
+import itertools
 import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 from hipjax import data
 from fitting import bayes
@@ -41,9 +45,15 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--sample", action="store_true", help="also time the full posterior")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="processes for --sample (default: one per CPU core)")
     args = ap.parse_args(argv)
     targets = data.load_calibration_targets()
-    cal = bayes.prepare(targets)
+    box = pd.read_csv(data.data_dir() / "calibration_posterior.csv").set_index("parameter")
+    # The sampler's plan: centred on the shipped posterior's mean (sample()
+    # centres it on the MAP, a few hundredths away).
+    start = bayes.prepare(targets)
+    cal = bayes.centred(start, box.loc[list(bayes.PHYSICAL), "mean"].to_numpy(float))
     theta = jnp.asarray([-0.1, -0.4, 0.3, 0.0, -0.9])
     f = bayes.predictor(cal)
     weights = jnp.linspace(0.5, 1.5, cal.n_targets)
@@ -73,17 +83,29 @@ def main(argv=None):
     for name, t, _ in rows:
         base = fwd4 if "4 chains" in name else fwd
         print(f"| {name} | {1e3 * t:.1f} | {t / base:.2f}x |")
-    fine = bayes.prepare(targets, dt=bayes.CALIBRATION_DT_S / 4)
-    a = np.asarray(jax.jit(lambda t: bayes._predict(cal, t))(theta))
-    b = np.asarray(jax.jit(lambda t: bayes._predict(fine, t))(theta))
-    rel = np.abs(a / b - 1)[cal.log_target]
-    pp = np.abs(a - b)[~cal.log_target]
-    print(f"time step {bayes.CALIBRATION_DT_S:g} s vs {bayes.CALIBRATION_DT_S / 4:g} s: "
-          f"forces and stiffnesses max {rel.max():.1e} relative, attenuations max "
-          f"{pp.max() if pp.size else 0:.1e} pp")
+    # The time steps, against steps four times finer with no relaxation of the
+    # light floors' step: the sampler's plan at the 32 corners of the shipped
+    # posterior's 95 % box (data/calibration_posterior.csv), the MAP fit's plan
+    # (centred on the base set) at four points across the prior.
+    fine = bayes.prepare(targets, dt=bayes.CALIBRATION_DT_S / 4, fine_relax=0)
+    corners = np.array(list(itertools.product(*[box.loc[n, ["2.5%", "97.5%"]].to_numpy(float)
+                                                for n in bayes.PHYSICAL])))
+    prior = np.array([[0.0] * 5, [-0.8, -1.0, 1.0, 1.0, -1.4], [0.5, 0.5, -0.5, -0.5, 0.7],
+                      [-1.0, 0.5, 0.0, 0.0, 1.0]])
+    finer = jax.jit(jax.vmap(lambda t: bayes._predict(fine, t)))
+    print(f"time steps against {[c.dt for _, c in fine.groups]} s (no relaxation):")
+    for name, plan, thetas in (("sampler's plan, posterior 95 % box (32 corners)", cal, corners),
+                               ("MAP fit's plan, 4 points within 2 prior SD", start, prior)):
+        a = np.asarray(jax.jit(jax.vmap(lambda t, c=plan: bayes._predict(c, t)))(thetas))
+        b = np.asarray(finer(thetas))
+        rel = np.abs(a[:, cal.log_target] / b[:, cal.log_target] - 1)
+        pp = np.abs(a - b)[:, ~cal.log_target]
+        print(f"  {name}, steps {[c.dt for _, c in plan.groups]} s: forces and stiffnesses max "
+              f"{rel.max():.1e} relative, attenuations max {pp.max() if pp.size else 0:.1e} pp")
     if args.sample:
-        post = bayes.sample(cal, chains=4, draws=1000, warmup=500)
-        print(f"posterior 4 x 1000 draws (500 warm-up): sampling {post.sampling_time_s:.0f} s, "
+        post = bayes.sample(start, chains=4, draws=1000, warmup=300, workers=args.workers)
+        print(f"posterior 4 x 1000 draws (300 warm-up, {args.workers or 'one per core'} "
+              f"workers): sampling {post.sampling_time_s:.0f} s, "
               f"total {post.wall_time_s:.0f} s with the MAP start and compilation; "
               f"{post.divergences} divergences; mean {post.mean_leapfrog_steps:.1f} leapfrog "
               f"steps per draw; max R-hat {post.summary['r_hat'].max():.3f}, min ESS "

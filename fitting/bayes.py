@@ -31,6 +31,8 @@ cheaper than reverse mode through a 3,000-step scan (benchmarks/bayes.py).
 """
 
 import dataclasses
+import itertools
+import os
 import time
 
 import jax
@@ -53,14 +55,26 @@ PIVOT_BMI = 25.0
 # more than 2 prior SDs either way; draws outside are flagged (plan_covered).
 PLAN_FACTOR = 3.0
 END_SLACK = 1.8
-# The calibration's time step: against a step four times finer its targets
-# differ by at most 4e-6 relative (forces, stiffnesses) and 7e-5 pp
-# (attenuations) (benchmarks/bayes.py), far below any measurement's spread;
-# the smooth spring (softplus width 1e-5 m) keeps the log density
-# differentiable everywhere; two steps per scan iteration ran fastest under the
-# vectorised chains.
-CALIBRATION_DT_S = 1e-4
+# The calibration's time steps: 2e-4 s, and for the subjects whose light
+# floors need a finer one, FINE_RELAX levels (factors of 2) coarser than the
+# general criterion (model.step_levels) asks for at PLAN_FACTOR times the
+# stiffness and damping of the plan's centre: the base set for the MAP fit,
+# the MAP for the sampler (`centred`), so that the sampler's steps fit the
+# posterior rather than the whole prior. Against steps four times finer with
+# no relaxation, the targets differ by at most 7e-5 relative (forces,
+# stiffnesses) and 5e-4 pp (attenuations) at the MAP fit's plan over the
+# prior and at the sampler's plan over the posterior (benchmarks/bayes.py),
+# some thousand times below the smallest likelihood scale. The smooth spring
+# (softplus width 1e-5 m) keeps the log density differentiable everywhere; two
+# steps per scan iteration ran fastest under the vectorised chains.
+CALIBRATION_DT_S = 2e-4
+FINE_RELAX = 1
 CALIBRATION_UNROLL = 2
+# The cost of one step of the four vectorised chains' gradient on this 2-core
+# CPU: about 5 us, plus 1.3 us per subject (benchmarks/bayes.py, by group), so
+# subjects are grouped by scan length, into at most COARSE_GROUPS scans.
+SUBJECTS_PER_STEP = 4.0
+COARSE_GROUPS = 3
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -79,15 +93,22 @@ class Calibration:
     log_target: np.ndarray  # bool per target: likelihood on a log scale
     value: np.ndarray
     scale: np.ndarray       # reported spread: relative (log targets) or absolute
+    fine_relax: int = FINE_RELAX
+    dt: float = CALIBRATION_DT_S
+    contact: str = "kelvin_voigt"
+    centre: tuple | None = None   # theta the step plan is centred on (None: base set)
 
     @property
     def n_targets(self):
         return len(self.value)
 
 
-def prepare(targets, parameter_set="lau2022", *, dt=None, contact="kelvin_voigt"):
+def prepare(targets, parameter_set="lau2022", *, dt=None, contact="kelvin_voigt",
+            fine_relax=FINE_RELAX):
     """A Calibration of a targets frame (data/calibration_targets.csv's schema),
-    under the tissue contact law `contact` (hipjax.tissue.CONTACTS)."""
+    under the tissue contact law `contact` (hipjax.tissue.CONTACTS), at the
+    time step dt (default CALIBRATION_DT_S) and, for light floors, the step
+    fine_relax levels coarser than the general criterion's (0: that step)."""
     targets = targets.reset_index(drop=True)
     des = observe.design(targets)
     params = hipjax.load_parameter_set(parameter_set) if isinstance(parameter_set, str) \
@@ -96,7 +117,8 @@ def prepare(targets, parameter_set="lau2022", *, dt=None, contact="kelvin_voigt"
                                                source="targets")
     sex = np.asarray(subjects.sex, int)
     bmi = np.asarray(tissue.bmi(np.asarray(subjects.height_m), np.asarray(subjects.mass_kg)))
-    groups = _plan(inputs, dt, contact)
+    dt = CALIBRATION_DT_S if dt is None else float(dt)
+    groups = _plan(inputs, dt, contact, fine_relax)
     studies = tuple(dict.fromkeys(targets["study"]))
     value = targets["value"].to_numpy(float)
     sd = np.nan_to_num(targets["sd"].to_numpy(float), nan=0.0)
@@ -106,10 +128,19 @@ def prepare(targets, parameter_set="lau2022", *, dt=None, contact="kelvin_voigt"
     scale = np.where(log_target, sd / np.where(log_target, value, 1.0), sd)
     return Calibration(targets, des, params, inputs, sex, np.log(bmi / PIVOT_BMI), groups,
                        np.array([studies.index(s) for s in targets["study"]]), studies,
-                       log_target, value, scale)
+                       log_target, value, scale, int(fine_relax), dt, contact)
 
 
-def _plan(inputs, dt, contact="kelvin_voigt"):
+def centred(cal, theta):
+    """cal with its time steps planned around theta (PHYSICAL order) instead
+    of the base set: PLAN_FACTOR times theta's stiffness and damping."""
+    theta = tuple(float(x) for x in np.asarray(theta))
+    stiff = scaled_inputs(cal, np.asarray(theta))
+    groups = _plan(cal.inputs, cal.dt, cal.contact, cal.fine_relax, stiff)
+    return dataclasses.replace(cal, groups=groups, centre=theta)
+
+
+def _plan(inputs, dt, contact="kelvin_voigt", fine_relax=FINE_RELAX, centre=None):
     """Groups of subjects that share a compiled scan: (index, StepConfig).
 
     The cost of a scan here is mostly per step, not per subject, so: subjects
@@ -117,13 +148,16 @@ def _plan(inputs, dt, contact="kelvin_voigt"):
     (END_SLACK times their time to maximum compression under the base set,
     enough for a stiffness PLAN_FACTOR times lower); all that need a finer step
     (a light floor's fast mode, at PLAN_FACTOR times the base stiffness and
-    damping) share one scan at the finest step any of them needs."""
-    dt = CALIBRATION_DT_S if dt is None else float(dt)
+    damping; relaxed by fine_relax levels, _fine_level) share one scan at the
+    finest step any of them needs. The step levels are those of `centre`
+    (ModelInputs; default: inputs) at PLAN_FACTOR times its stiffness and
+    damping; the scan lengths are always the base set's."""
     base = model.simulate_batch(inputs, model.config(inputs, dt=dt, spring="exact",
                                                      contact=contact))
     t_end = END_SLACK * np.asarray(base.time_to_max_compression_s)
-    stiff = inputs._replace(stiffness_N_per_m=inputs.stiffness_N_per_m * PLAN_FACTOR,
-                            damping_N_s_per_m=inputs.damping_N_s_per_m * PLAN_FACTOR)
+    centre = inputs if centre is None else centre
+    stiff = centre._replace(stiffness_N_per_m=centre.stiffness_N_per_m * PLAN_FACTOR,
+                            damping_N_s_per_m=centre.damping_N_s_per_m * PLAN_FACTOR)
     level, _ = model.step_levels(stiff, dt)
 
     def cfg(at, step):
@@ -134,18 +168,26 @@ def _plan(inputs, dt, contact="kelvin_voigt"):
     def steps(at):
         return np.ceil(t_end[at].max() / dt / model.STEP_BUCKET)
 
-    # At most two coarse groups: the split by scan length that minimises
-    # sum(steps * (1 + subjects / 16)), a cost per step and per subject-step
-    # measured on this machine's vectorised chains.
+    # At most COARSE_GROUPS coarse groups: the split by scan length that
+    # minimises sum(steps * (1 + subjects / SUBJECTS_PER_STEP)).
+    level = _fine_level(level, fine_relax)
     coarse = np.flatnonzero(level == 0)
     coarse = coarse[np.argsort(t_end[coarse], kind="stable")]
-    splits = [[coarse]] + [[coarse[:k], coarse[k:]] for k in range(1, coarse.size)]
-    best = min(splits, key=lambda parts: sum(steps(a) * (1 + a.size / 16) for a in parts))
+    cuts = [c for k in range(COARSE_GROUPS)
+            for c in itertools.combinations(range(1, coarse.size), k)]
+    best = min((np.split(coarse, c) for c in cuts),
+               key=lambda parts: sum(steps(a) * (1 + a.size / SUBJECTS_PER_STEP)
+                                     for a in parts))
     out = [(np.sort(a), cfg(a, dt)) for a in best if a.size]
     fine = np.flatnonzero(level > 0)
     if fine.size:
         out.append((fine, cfg(fine, dt / 2 ** int(level.max()))))
     return tuple(out)
+
+
+def _fine_level(level, fine_relax):
+    """The step level a light floor runs at: the criterion's, fine_relax coarser."""
+    return np.maximum(np.asarray(level, int) - int(fine_relax), 0)
 
 
 def log_factors(cal, theta):
@@ -279,6 +321,7 @@ class Posterior:
     sampling_time_s: float
     studies: tuple
     mean_leapfrog_steps: float
+    calibration: object = None   # the Calibration sampled (its plan centred on the MAP)
 
     def flat(self, name):
         x = np.asarray(self.samples[name])
@@ -301,42 +344,65 @@ def map_fit(cal, *, steps=200, predict=None):
     def fun(x):
         return potential(unravel(x))
 
-    @jax.jit
-    def step(x, state):
+    def body(carry):
+        x, state = carry
         value, grad = optax.value_and_grad_from_state(fun)(x, state=state)
         updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=fun)
-        return optax.apply_updates(x, updates), state, value, jnp.linalg.norm(grad)
+        return optax.apply_updates(x, updates), state
 
-    x, state = flat, opt.init(flat)
-    for _ in range(steps):
-        x, state, value, gnorm = step(x, state)
-        if gnorm < 1e-6:
-            break
+    def running(carry):
+        count = optax.tree_utils.tree_get(carry[1], "count")
+        grad = optax.tree_utils.tree_get(carry[1], "grad")
+        return (count == 0) | ((count < steps) & (optax.tree_utils.tree_norm(grad) >= 1e-6))
+
+    x, _ = jax.jit(lambda x0: jax.lax.while_loop(running, body, (x0, opt.init(x0))))(flat)
     unconstrained = unravel(x)
     return {k: np.asarray(v) for k, v in postprocess(unconstrained).items()}, unconstrained
 
 
 def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
-           target_accept=0.9, dense_mass=False, max_tree_depth=6):
+           target_accept=0.9, dense_mass=False, max_tree_depth=6, workers=1):
     """NUTS from the MAP point (chains jittered by 0.1 in the unconstrained
-    space), chains vectorised into one batch. Returns a Posterior."""
-    from numpyro.diagnostics import summary as np_summary
-    from numpyro.infer import MCMC, NUTS
+    space). Returns a Posterior.
 
+    The chains are split into `workers` parts (at most one per chain; None:
+    one per CPU core); a part's chains are vectorised into one batch. With
+    workers > 1 each part runs in its own spawned process (numpyro's handlers
+    are not thread-safe), so that on a CPU every core works and a part waits
+    only for its own slowest chain's tree; as with any multiprocessing, a
+    script that calls it needs the `if __name__ == "__main__":` guard (the CLI,
+    the calibration job and notebooks have it or need none). Each chain has
+    its own random key, so the draws do not depend on the number of workers."""
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing
+
+    from numpyro.diagnostics import summary as np_summary
+
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers {workers} must be at least 1")
     t0 = time.perf_counter()
-    predict = predictor(cal)
-    map_values, unconstrained = map_fit(cal, predict=predict)
-    key = jax.random.PRNGKey(seed)
-    keys = jax.random.split(key, len(unconstrained) + 1)
-    init = {name: value + 0.1 * jax.random.normal(k, (chains,) + jnp.shape(value))
+    map_values, unconstrained = map_fit(cal, predict=predictor(cal))
+    cal = centred(cal, [float(map_values[n]) for n in PHYSICAL])
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(unconstrained) + 1)
+    init = {name: np.asarray(value + 0.1 * jax.random.normal(k, (chains,) + jnp.shape(value)))
             for (name, value), k in zip(unconstrained.items(), keys[1:])}
-    kernel = NUTS(numpyro_model(cal, predict), target_accept_prob=target_accept,
-                  dense_mass=dense_mass, max_tree_depth=max_tree_depth)
-    mcmc = MCMC(kernel, num_warmup=warmup, num_samples=draws, num_chains=chains,
-                chain_method="vectorized", progress_bar=progress)
+    chain_keys = np.asarray(jax.random.split(keys[0], chains))
+    parts = np.array_split(np.arange(chains), min(workers, chains))
+    jobs = [(cal, {k: v[p] for k, v in init.items()}, chain_keys[p],
+             dict(warmup=warmup, draws=draws, target_accept=target_accept,
+                  dense_mass=dense_mass, max_tree_depth=max_tree_depth,
+                  progress=progress and i == 0))
+            for i, p in enumerate(parts)]
     t1 = time.perf_counter()
-    mcmc.run(keys[0], init_params=init, extra_fields=("diverging", "num_steps"))
-    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    if len(jobs) == 1:
+        runs = [_run_chains(jobs[0])]
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(len(jobs), mp_context=context) as pool:
+            runs = list(pool.map(_run_chains, jobs))
+    samples = {k: np.concatenate([r[0][k] for r in runs]) for k in runs[0][0]}
+    extra = {k: np.concatenate([r[1][k] for r in runs]) for k in runs[0][1]}
     t2 = time.perf_counter()
     stats = np_summary(samples, prob=0.95)
     rows = []
@@ -348,10 +414,28 @@ def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
                          **{k: float(np.atleast_1d(s[k])[i]) for k in
                             ("mean", "std", "2.5%", "97.5%", "r_hat", "n_eff")}})
     summary = pd.DataFrame(rows).rename(columns={"std": "sd", "n_eff": "ess"})
-    extra = mcmc.get_extra_fields()
     return Posterior(samples, summary, int(np.sum(extra["diverging"])), map_values,
                      time.perf_counter() - t0, t2 - t1, cal.studies,
-                     float(np.mean(extra["num_steps"])))
+                     float(np.mean(extra["num_steps"])), cal)
+
+
+def _run_chains(job):
+    """One part of the chains, job = (cal, init {site: (chains, ...)}, keys
+    (chains, 2), settings): (samples, extra fields), each {name: (chains, draws, ...)}."""
+    from numpyro.infer import MCMC, NUTS
+
+    cal, init, key, opt = job
+    n = len(next(iter(init.values())))
+    kernel = NUTS(numpyro_model(cal), target_accept_prob=opt["target_accept"],
+                  dense_mass=opt["dense_mass"], max_tree_depth=opt["max_tree_depth"])
+    mcmc = MCMC(kernel, num_warmup=opt["warmup"], num_samples=opt["draws"], num_chains=n,
+                chain_method="vectorized", progress_bar=opt["progress"])
+    start = {k: jnp.asarray(v if n > 1 else v[0]) for k, v in init.items()}
+    mcmc.run(jnp.asarray(key if n > 1 else key[0]), init_params=start,
+             extra_fields=("diverging", "num_steps"))
+    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
+    return samples, extra
 
 
 def predictive(cal, theta_draws, sigma, sigma_att, shift, *, seed=0):
@@ -389,5 +473,6 @@ def plan_check(cal, theta, *, n=200):
     covered = []
     for t in theta:
         level, _ = model.step_levels(scaled_inputs(cal, t), base)
-        covered.append(bool(np.all(base / 2.0**level >= planned * (1 - 1e-12))))
+        step = base / 2.0 ** _fine_level(level, cal.fine_relax)
+        covered.append(bool(np.all(step >= planned * (1 - 1e-12))))
     return float(np.mean(reached.all(axis=1))), float(np.mean(covered))

@@ -30,9 +30,11 @@ from hipjax import posterior as hposterior
 from fitting import bayes
 
 SET_NAME = "hipjax-bayes"
-COMMAND = "python -m fitting.calibrate_bayes --data data --draws 250 --warmup 200"
+COMMAND = "python -m fitting.calibrate_bayes --data data"
 SOURCE = "hipjax Bayesian calibration to data/calibration_targets.csv"
-VALIDATION = dict(chains=4, draws=100, warmup=100)
+# NUTS per held-out fold: 4 x 100 draws after 150 warm-up (R-hat per fold in the
+# output), enough for the 5 % and 95 % predictive quantiles of a held-out target.
+VALIDATION = dict(chains=4, draws=100, warmup=150, workers=None)
 
 
 def physical_values(theta, base):
@@ -183,15 +185,18 @@ def main(argv=None):
                         "data/calibration_targets.csv)")
     parser.add_argument("--chains", type=int, default=4)
     parser.add_argument("--draws", type=int, default=1000)
-    parser.add_argument("--warmup", type=int, default=500)
+    parser.add_argument("--warmup", type=int, default=300)
     parser.add_argument("--target-accept", type=float, default=0.9)
     parser.add_argument("--max-tree-depth", type=int, default=6)
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes the chains are split over (default: one per CPU "
+                             "core, at most one per chain)")
     parser.add_argument("--skip-validation", action="store_true")
     parser.add_argument("--skip-sampling", action="store_true",
                         help="only the validation (of both contact laws)")
-    parser.add_argument("--validation", default="map", choices=["map", "nuts"],
-                        help="fit per held-out fold: the posterior mode (default, a "
-                             "plug-in predictive) or NUTS")
+    parser.add_argument("--validation", default="nuts", choices=["map", "nuts"],
+                        help="fit per held-out fold: NUTS (default) or the posterior mode "
+                             "(a plug-in predictive, parameter uncertainty left out)")
     args = parser.parse_args(argv)
     folder = Path(args.data)
     targets = data.load_calibration_targets(args.targets)
@@ -216,8 +221,8 @@ def sample_and_ship(targets, folder, args):
     cal = bayes.prepare(targets, base)
     post = bayes.sample(cal, chains=args.chains, draws=args.draws, warmup=args.warmup,
                         progress=sys.stderr.isatty(), target_accept=args.target_accept,
-                        max_tree_depth=args.max_tree_depth)
-    reached, covered = bayes.plan_check(cal, bayes.theta_draws(post))
+                        max_tree_depth=args.max_tree_depth, workers=args.workers)
+    reached, covered = bayes.plan_check(post.calibration, bayes.theta_draws(post))
     print(f"sampled in {post.sampling_time_s:.0f} s ({post.wall_time_s:.0f} s with the MAP "
           f"start and compilation); {post.divergences} divergences; mean "
           f"{post.mean_leapfrog_steps:.1f} leapfrog steps; peaks reached at {reached:.0%} "

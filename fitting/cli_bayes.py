@@ -37,7 +37,7 @@ def run(args):
         post = None
     else:
         post = bayes.sample(cal, chains=args.chains, draws=args.draws, warmup=args.warmup,
-                            progress=sys.stderr.isatty())
+                            progress=sys.stderr.isatty(), workers=args.workers)
         theta = np.median(bayes.theta_draws(post), axis=0)
     a_f, b_f, a_m, b_m = physical_values(theta, base)[0]
     fitted = {"stiffness_coefficient_F": a_f, "stiffness_exponent_F": b_f,

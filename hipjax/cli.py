@@ -427,7 +427,10 @@ def build_parser():
     f.add_argument("--chains", type=int, default=4, help="nuts: chains (default 4)")
     f.add_argument("--draws", type=int, default=1000,
                    help="nuts: draws per chain after warm-up (default 1000)")
-    f.add_argument("--warmup", type=int, default=500, help="nuts: warm-up steps (default 500)")
+    f.add_argument("--warmup", type=int, default=300, help="nuts: warm-up steps (default 300)")
+    f.add_argument("--workers", type=int, default=None,
+                   help="nuts: processes the chains are split over (default: one per CPU "
+                        "core, at most one per chain)")
     f.add_argument("--target-column", default="target_peak_N",
                    help="column of measured peak forces (N)")
     f.add_argument("--output", help="JSON file to write")
