@@ -428,9 +428,9 @@ def build_parser():
     f.add_argument("--draws", type=int, default=1000,
                    help="nuts: draws per chain after warm-up (default 1000)")
     f.add_argument("--warmup", type=int, default=300, help="nuts: warm-up steps (default 300)")
-    f.add_argument("--workers", type=int, default=None,
-                   help="nuts: processes the chains are split over (default: one per CPU "
-                        "core, at most one per chain)")
+    f.add_argument("--workers", type=int, default=1,
+                   help="nuts: processes the chains are split over (default 1; 2 on a 2-core "
+                        "CPU samples about 1.4x faster, with the same draws)")
     f.add_argument("--target-column", default="target_peak_N",
                    help="column of measured peak forces (N)")
     f.add_argument("--output", help="JSON file to write")

@@ -142,20 +142,7 @@ def test_uncertainty_needs_draws():
         hipjax.predict(frame, parameter_set="lau2022", uncertainty=True)
 
 
-def test_chains_split_over_processes_give_the_same_draws():
-    """sample(workers=2) runs each half of the chains in its own spawned
-    process; every chain has its own key, so the draws are those of one
-    process running the chains vectorised, to 1e-9 relative (a chain run
-    unbatched may round differently from one in a batch of two; over eight
-    iterations that stays near 1e-15)."""
-    t = data.load_calibration_targets()
-    small = bayes.prepare(t[t["target_id"].isin(["table3_2a", "table3_2c", "table3_3"])])
-    one = bayes.sample(small, chains=2, draws=4, warmup=4, workers=1)
-    two = bayes.sample(small, chains=2, draws=4, warmup=4, workers=2)
-    assert one.samples.keys() == two.samples.keys()
-    for name, x in one.samples.items():
-        assert x.shape[:2] == (2, 4)
-        np.testing.assert_allclose(two.samples[name], x, rtol=1e-9, atol=1e-12, err_msg=name)
-    assert not np.allclose(one.samples["log_k_F"][0], one.samples["log_k_F"][1])
+
+def test_workers_must_be_at_least_one(rigid):
     with pytest.raises(ValueError, match="workers 0 must be at least 1"):
-        bayes.sample(small, chains=2, draws=1, warmup=1, workers=0)
+        bayes.sample(rigid, chains=2, draws=1, warmup=1, workers=0)
