@@ -2,6 +2,7 @@
 each computes what it says: one value of each is checked against a number
 from outside the notebook."""
 
+import os
 import json
 import time
 from pathlib import Path
@@ -53,6 +54,9 @@ def test_notebook_runs_and_computes_what_it_says(path):
     nb.cells.append(nbformat.v4.new_code_cell(
         f"import json as _json\nprint('CHECK=' + _json.dumps({expression}))"))
     t0 = time.perf_counter()
+    # No widgets in the headless kernel: an ipywidgets interact there has hung
+    # the client (kernel idle, reply never seen) in clean-clone runs.
+    os.environ["HIPJAX_HEADLESS"] = "1"
     NotebookClient(nb, timeout=300, kernel_name="python3",
                    resources={"metadata": {"path": str(path.parent)}}).execute()
     elapsed = time.perf_counter() - t0
