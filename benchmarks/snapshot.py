@@ -10,7 +10,8 @@ groupings stay), to compare with a tree that has no per-subject steps.
 
 600 subjects on all floors (catalogue and custom), three fall models; predict
 with both springs and both spring laws (gradients with the nested law), the
-force-time curves of five, and sensitivity.local of twenty.
+force-time curves of five, sensitivity.local of twenty, and fitting's
+calibration problem on Table 3 (loss, gradient and Jacobian at two points).
 """
 
 import argparse
@@ -60,8 +61,30 @@ def snapshot(path):
         for c in sens.columns:
             if sens[c].dtype.kind == "f":
                 out[f"sensitivity_{c}"] = sens[c].to_numpy()
+        out.update(fitting_snapshot())
     np.savez(path, **out)
     print(f"{len(out)} arrays to {path}")
+
+
+def fitting_snapshot():
+    import jax
+    import jax.numpy as jnp
+
+    from fitting import calibrate, optimize
+    from fitting.recover import table3_cases
+
+    problem = calibrate.make_problem(table3_cases(target="experiment"))
+    out = {}
+    for name, z in (("z0", problem.z0), ("z1", problem.z0 + 0.05)):
+        z = jnp.asarray(z)
+        value, grad = jax.value_and_grad(problem.loss)(z)
+        out[f"fitting_{name}_loss"] = np.asarray(value)
+        out[f"fitting_{name}_grad"] = np.asarray(grad)
+        out[f"fitting_{name}_residuals"] = np.asarray(problem.residuals(z))
+        out[f"fitting_{name}_jacobian"] = np.asarray(problem.jacobian(z))
+    result = optimize.fit(problem, n_starts=1, adam_steps=5, lbfgs_steps=5, progress=False)
+    out["fitting_fit_z"] = np.asarray(result.z)
+    return out
 
 
 def compare(a, b):

@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 import hipjax
-from hipjax import model, tissue
+from hipjax import model, options, tissue
 
 from fitting import observe
 
@@ -103,7 +103,7 @@ class Calibration:
         return len(self.value)
 
 
-def prepare(targets, parameter_set="lau2022", *, dt=None, contact="kelvin_voigt",
+def prepare(targets, parameter_set="lau2022", *, dt=None, contact=options.CONTACT,
             fine_relax=FINE_RELAX):
     """A Calibration of a targets frame (data/calibration_targets.csv's schema),
     under the tissue contact law `contact` (hipjax.tissue.CONTACTS), at the
@@ -140,7 +140,7 @@ def centred(cal, theta):
     return dataclasses.replace(cal, groups=groups, centre=theta)
 
 
-def _plan(inputs, dt, contact="kelvin_voigt", fine_relax=FINE_RELAX, centre=None):
+def _plan(inputs, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, centre=None):
     """Groups of subjects that share a compiled scan: (index, StepConfig).
 
     The cost of a scan here is mostly per step, not per subject, so: subjects

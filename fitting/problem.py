@@ -14,7 +14,7 @@ import numpy as np
 import optax
 
 import hipjax
-from hipjax import model, tissue
+from hipjax import model, options, tissue
 from hipjax.subjects import Subjects, resolve
 
 from fitting import spec as _spec
@@ -39,7 +39,7 @@ class Problem:
     """
 
     def __init__(self, cases, params, specs, *, loss="relative", huber_delta=0.1,
-                 target_column="target_peak_N", spring_law="nested", dt=None):
+                 target_column="target_peak_N", spring_law=options.SPRING_LAW, dt=None):
         if loss not in LOSSES:
             raise ValueError(f"loss '{loss}' must be one of {list(LOSSES)}")
         self.cases = cases.reset_index(drop=True)
@@ -57,7 +57,8 @@ class Problem:
         w = self.cases["weight"].to_numpy(float) if "weight" in self.cases else np.ones(len(cases))
         self.weights = jnp.asarray(np.nan_to_num(w, nan=1.0))
         # Parameters move the peak time: leave room (and check peak_reached).
-        base = model.gradient_config(model.config(inputs, dt=dt, spring_law=spring_law))
+        base = model.gradient_config(model.config(
+            inputs, dt=dt, spring=options.SPRING_FOR_GRADIENTS, spring_law=spring_law))
         self.cfg = base._replace(n_steps=int(1.5 * base.n_steps))
         self.lower = jnp.array([float(s.to_z(s.lower)) for s in self.specs])
         self.upper = jnp.array([float(s.to_z(s.upper)) for s in self.specs])

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 import hipjax
-from hipjax import data, tissue
+from hipjax import data, options, tissue
 
 from fitting.classes import SCHEMES, with_scheme
 from fitting.optimize import fit
@@ -43,7 +43,7 @@ def table3_cases(case4_factor=1.0, target="paper_model_peak_N"):
     return cases
 
 
-def damping_problem(cases, *, third_stage=2.74, scheme="who4", spring_law="nested",
+def damping_problem(cases, *, third_stage=2.74, scheme="who4", spring_law=options.SPRING_LAW,
                     initial=600.0):
     params = with_scheme(hipjax.load_parameter_set().replace(
         stage3_factor=np.float64(third_stage)), scheme, initial)
@@ -51,7 +51,7 @@ def damping_problem(cases, *, third_stage=2.74, scheme="who4", spring_law="neste
     return Problem(cases, params, default_specs(params, names), spring_law=spring_law)
 
 
-def recover(*, third_stage=2.74, case4_factor=2.0, scheme="who4", spring_law="nested",
+def recover(*, third_stage=2.74, case4_factor=2.0, scheme="who4", spring_law=options.SPRING_LAW,
             n_starts=6, seed=0, progress=False):
     cases = table3_cases(case4_factor)
     problem = damping_problem(cases, third_stage=third_stage, scheme=scheme,
@@ -77,7 +77,7 @@ def interpretation_row(law, t3, gel, scheme, *, n_starts=3):
             "wall_time_s": result.wall_time_s}
 
 
-def per_row_damping(*, third_stage=2.74, case4_factor=2.0, spring_law="nested",
+def per_row_damping(*, third_stage=2.74, case4_factor=2.0, spring_law=options.SPRING_LAW,
                     grid=np.arange(0.0, 3000.0, 5.0)):
     """For each Table 3 row alone, the damping values at which the model meets
     the paper's peak (all roots on a grid, refined linearly): the evidence of

@@ -9,7 +9,7 @@ import pandas as pd
 
 from hipjax import frame as _frame
 from hipjax import model, params as _params, posterior as _posterior, risk as _risk
-from hipjax import tissue
+from hipjax import options, tissue
 from hipjax.subjects import Subjects, resolve
 
 class PeakNotReachedWarning(UserWarning):
@@ -32,10 +32,11 @@ def prepare(frame, *, parameter_set=None, source="input", allowed=()):
     return inputs, subjects, floors, flags, params
 
 
-def predict(frame, *, dt=None, scheme="monolithic", dtype="float64", gradients=False,
-            parameter_set=None, t_end=None, spring="exact", spring_law="nested",
+def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients=False,
+            parameter_set=None, t_end=None, spring=options.SPRING_FOR_RESULTS,
+            spring_law=options.SPRING_LAW,
             source="input", allowed_columns=(), progress=None, protector=None,
-            uncertainty=False, contact="kelvin_voigt"):
+            uncertainty=False, contact=options.CONTACT):
     """Peak hip force of every subject of `frame`, in one compiled call.
 
     Main arguments:
@@ -208,8 +209,8 @@ def _validity_flags(flags, inputs, subjects, res):
             flags.setdefault(int(i), []).append(message(i))
 
 
-def trajectory(frame, *, dt=None, t_end=None, scheme="monolithic", parameter_set=None,
-               spring="exact"):
+def trajectory(frame, *, dt=None, t_end=None, scheme=options.SCHEME, parameter_set=None,
+               spring=options.SPRING_FOR_RESULTS):
     """Force-time curves of the subjects of `frame`: a long DataFrame with
     columns row, time_s, force_N, compression_m, hip_displacement_m and
     floor_displacement_m."""

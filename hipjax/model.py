@@ -13,14 +13,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from hipjax import devices as _devices
+from hipjax import options
 from hipjax import protector as _protector
 from hipjax import stack as _stack
-from hipjax import tissue
-from hipjax.newmark import SCHEMES, ModelInputs, Results, StepConfig, simulate
+from hipjax.newmark import ModelInputs, Results, StepConfig, simulate
 
 DEFAULT_DT_S = 5e-5
 DEFAULT_NEWTON_ITERATIONS = 2
-DEFAULT_WIDTH_M = 1e-5
+DEFAULT_WIDTH_M = options.WIDTH_M
 END_TIME_SAFETY = 1.25
 STEP_BUCKET = 256  # n_steps is rounded up to a multiple of this: fewer recompiles
 GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
@@ -92,17 +92,15 @@ def end_time_s(inputs: ModelInputs, protector=None) -> float:
     return float(np.max(end_times_s(inputs, protector)))
 
 
-def config(inputs, *, dt=None, t_end=None, scheme="monolithic", newton_iterations=None,
-           width_m=DEFAULT_WIDTH_M, spring="smooth", spring_law="nested",
-           trajectory=False, protector=None, contact="kelvin_voigt") -> StepConfig:
-    if scheme not in SCHEMES:
-        raise ValueError(f"scheme '{scheme}' must be one of {list(SCHEMES)}")
-    if spring not in ("smooth", "exact"):
-        raise ValueError(f"spring '{spring}' must be 'smooth' or 'exact'")
-    if spring_law not in ("nested", "stage"):
-        raise ValueError(f"spring_law '{spring_law}' must be 'nested' or 'stage'")
-    if contact not in tissue.CONTACTS:
-        raise ValueError(f"contact '{contact}' must be one of {list(tissue.CONTACTS)}")
+def config(inputs, *, dt=None, t_end=None, scheme=options.SCHEME, newton_iterations=None,
+           width_m=DEFAULT_WIDTH_M, spring=options.SPRING_FOR_GRADIENTS,
+           spring_law=options.SPRING_LAW, trajectory=False, protector=None,
+           contact=options.CONTACT) -> StepConfig:
+    """The StepConfig for a batch: dt (default DEFAULT_DT_S), the steps to
+    t_end (default end_time_s, rounded up to STEP_BUCKET), and the options
+    (hipjax.options; the smooth spring by default, the traceable paths'
+    choice; predict and the other result paths pass the exact one)."""
+    spring = options.parse(options.Spring, spring, "spring")
     dt = DEFAULT_DT_S if dt is None else float(dt)
     if not 0 < dt <= 1e-2:
         raise ValueError(f"dt {dt!r} s is outside the valid range (0, 0.01]")
@@ -111,11 +109,12 @@ def config(inputs, *, dt=None, t_end=None, scheme="monolithic", newton_iteration
     return StepConfig(
         dt=dt, n_steps=n_steps, scheme=scheme,
         newton_iterations=newton_iterations or DEFAULT_NEWTON_ITERATIONS,
-        width_m=None if spring == "exact" else float(width_m), trajectory=trajectory,
+        width_m=None if spring == options.Spring.EXACT else float(width_m),
+        trajectory=trajectory,
         spring_law=spring_law, contact=contact,
         # The stage law's force jumps at d1 and d2: there the compression can
         # dip and recover, and the early-exit test found subjects it changed.
-        early_exit=spring_law == "nested")
+        early_exit=spring_law == options.SpringLaw.NESTED)
 
 
 def kernel(inputs: ModelInputs, cfg: StepConfig) -> Results:

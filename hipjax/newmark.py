@@ -24,10 +24,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from hipjax import options
 from hipjax.floor import damping_N_s_per_m as floor_damping_N_s_per_m
-from hipjax.tissue import CONTACTS, SPRING_LAWS, contact_force, spring, spring_constants
+from hipjax.tissue import contact_force, spring, spring_constants
 
-SCHEMES = ("monolithic", "partitioned")
+SCHEMES = options.values(options.Scheme)
 
 
 class ModelInputs(NamedTuple):
@@ -49,16 +50,14 @@ class ModelInputs(NamedTuple):
     gravity_m_s2: jax.Array
 
 
-class StepConfig(NamedTuple):
-    """Static settings of one simulation (hashable: part of the jit cache key)."""
-
+class _StepFields(NamedTuple):
     dt: float
     n_steps: int
-    scheme: str = "monolithic"
+    scheme: str = options.SCHEME
     newton_iterations: int = 2
-    width_m: float | None = 1e-5
+    width_m: float | None = options.WIDTH_M
     trajectory: bool = False
-    spring_law: str = "nested"
+    spring_law: str = options.SPRING_LAW
     # Steps per scan iteration. 4 lets XLA fuse the running results of four
     # steps (1.45x faster forward); differentiated scans do better with 1,
     # where the tangent chain is not fused across steps (model.peak_gradients).
@@ -80,7 +79,40 @@ class StepConfig(NamedTuple):
     # between tissue and floor). Set by model.plan for rows with a protector.
     layered: bool = False
     # The contact's damping law (tissue.CONTACTS).
-    contact: str = "kelvin_voigt"
+    contact: str = options.CONTACT
+
+
+class StepConfig(_StepFields):
+    """Static settings of one simulation (hashable: part of the jit cache key),
+    checked when made: the options become hipjax.options enums (a misspelt
+    one is a ValueError naming it), and the numbers must be in range.
+    `_replace` makes (and so checks) a new one."""
+
+    __slots__ = ()
+
+    def __new__(cls, *args, **kwargs):
+        cfg = super().__new__(cls, *args, **kwargs)
+        fixed = cfg._asdict()
+        fixed["scheme"] = options.parse(options.Scheme, cfg.scheme, "scheme")
+        fixed["spring_law"] = options.parse(options.SpringLaw, cfg.spring_law, "spring_law")
+        fixed["contact"] = options.parse(options.Contact, cfg.contact, "contact")
+        if not cfg.dt > 0:
+            raise ValueError(f"dt {cfg.dt!r} s must be > 0")
+        if int(cfg.n_steps) != cfg.n_steps or cfg.n_steps < 1:
+            raise ValueError(f"n_steps {cfg.n_steps!r} must be a whole number >= 1")
+        if cfg.width_m is not None and not cfg.width_m > 0:
+            raise ValueError(f"width_m {cfg.width_m!r} must be > 0 m, or None (exact spring)")
+        for name in ("newton_iterations", "unroll"):
+            if int(fixed[name]) != fixed[name] or fixed[name] < 1:
+                raise ValueError(f"{name} {fixed[name]!r} must be a whole number >= 1")
+        return super().__new__(cls, **fixed)
+
+    @classmethod
+    def _make(cls, iterable):
+        return cls(*iterable)
+
+    def _replace(self, **changes):
+        return type(self)(**{**self._asdict(), **changes})
 
 
 EXIT_BLOCK = 64
@@ -281,13 +313,8 @@ def simulate(p: ModelInputs, cfg: StepConfig) -> Results:
     floor, by the energy argument in docs/numerics.md) d never again exceeds d_max,
     and no later force can exceed F_s(d_max), which is at most the recorded peak.
     """
-    if cfg.scheme not in SCHEMES:
-        raise ValueError(f"scheme '{cfg.scheme}' must be one of {list(SCHEMES)}")
-    if cfg.spring_law not in SPRING_LAWS:
-        raise ValueError(f"spring_law '{cfg.spring_law}' must be one of {list(SPRING_LAWS)}")
-    solve = _monolithic if cfg.scheme == "monolithic" else _partitioned
-    if cfg.contact not in CONTACTS:
-        raise ValueError(f"contact '{cfg.contact}' must be one of {list(CONTACTS)}")
+    # cfg's options were checked when it was made (StepConfig).
+    solve = _monolithic if cfg.scheme == options.Scheme.MONOLITHIC else _partitioned
     state0, f0 = initial_state(p, cfg.contact)
     sc = spring_constants(p, cfg.width_m)
     hc = _hoist(p, cfg)

@@ -17,7 +17,7 @@ import numpy as np
 import optax
 import pandas as pd
 
-from hipjax import api, data, devices, model, protector, risk
+from hipjax import api, data, devices, model, options, protector, risk
 from hipjax.subjects import Subjects, resolve
 
 DEFAULT_COHORT = {
@@ -46,7 +46,8 @@ def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
 
 
 def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None,
-                   chunk_size=devices.DEFAULT_CHUNK, parameter_set=None, spring="exact",
+                   chunk_size=devices.DEFAULT_CHUNK, parameter_set=None,
+                   spring=options.SPRING_FOR_RESULTS,
                    progress=None):
     """Peak force of every subject on every floor, with every protector
     (chunked, all local devices), and the fracture risk (hipjax.risk).
@@ -122,8 +123,9 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     base = frame.assign(floor="custom", floor_stiffness_N_per_m=np.sqrt(np.prod(stiffness_bounds)),
                         floor_thickness_m=np.sqrt(np.prod(thickness_bounds)))
     inputs, subjects, _, _, params = api.prepare(base, parameter_set=parameter_set)
-    cfg = model.config(inputs)
-    # softer floors take longer; its gradients drive the optimiser
+    # The smooth spring: its gradients drive the optimiser.
+    cfg = model.config(inputs, spring=options.SPRING_FOR_GRADIENTS)
+    # softer floors take longer
     cfg = model.gradient_config(cfg._replace(n_steps=2 * cfg.n_steps))
     s = Subjects(*map(jnp.asarray, subjects))
     lo = jnp.log(jnp.array([stiffness_bounds[0], thickness_bounds[0]]))
@@ -170,7 +172,8 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         ("min stiffness", z[0] <= lo[0] + edge), ("max stiffness", z[0] >= hi[0] - edge),
         ("min thickness", z[1] <= lo[1] + edge), ("max thickness", z[1] >= hi[1] - edge)) if hit]
     rigid_in, *_ = api.prepare(frame.assign(floor="rigid"), parameter_set=parameter_set)
-    rigid_p = model.simulate_batch(rigid_in, model.config(rigid_in), progress=False).peak_force_N
+    rigid_p = model.simulate_batch(rigid_in, model.config(
+        rigid_in, spring=options.SPRING_FOR_GRADIENTS), progress=False).peak_force_N
     rigid = float(np.mean(rigid_p) if objective == "mean" else np.quantile(rigid_p, quantile))
     return {"stiffness_N_per_m": float(jnp.exp(z[0])), "thickness_m": float(jnp.exp(z[1])),
             "objective_N": value, "peak_N": float(peak), "rigid_N": rigid,

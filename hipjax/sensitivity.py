@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from hipjax import api, model
+from hipjax import api, model, options
 from hipjax.subjects import Subjects, resolve
 
 # Subject-level quantities: (column name, Subjects field, how the model uses it)
@@ -43,7 +43,7 @@ def _as_given(subjects, inputs):
         has_tissue_damping=np.ones_like(subjects.has_tissue_damping))
 
 
-def local(frame, *, parameter_set=None, dt=None, spring="exact"):
+def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESULTS):
     """Derivatives and elasticities of the peak force for every subject.
 
     Returns a long DataFrame: row, quantity, value, d_peak, elasticity, and

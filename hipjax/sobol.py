@@ -11,6 +11,8 @@ SALib in the tests). Intervals by bootstrap over the N rows.
 import numpy as np
 import pandas as pd
 
+from hipjax import options
+
 DISTRIBUTIONS = ("uniform", "normal", "lognormal")
 
 
@@ -81,7 +83,8 @@ def ishigami(x, a=7.0, b=0.1):
     return np.sin(x[:, 0]) + a * np.sin(x[:, 1]) ** 2 + b * x[:, 2] ** 4 * np.sin(x[:, 0])
 
 
-def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200, spring="exact",
+def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200,
+                       spring=options.SPRING_FOR_RESULTS,
                        parameter_set=None, progress=None):
     """Sobol indices of hipjax's peak force. base: dict of fixed predict
     columns (sex, floor, fall, ...); distributions over predict input columns."""

@@ -18,13 +18,15 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from hipjax import options
+
 FEMALE, MALE = 0, 1
-SPRING_LAWS = ("nested", "stage")
+SPRING_LAWS = options.values(options.SpringLaw)
 # Damping of the contact: the paper's linear Kelvin-Voigt c d' (a force jump
 # c v at first contact), or Hunt-Crossley's (c / STT) d d', which grows with
 # the compression and starts from zero; the damping c keeps its units (N s/m),
 # the Hunt-Crossley force equalling c d' at a compression of one STT.
-CONTACTS = ("kelvin_voigt", "hunt_crossley")
+CONTACTS = options.values(options.Contact)
 SEXES = {"F": FEMALE, "M": MALE}
 
 

@@ -1,0 +1,76 @@
+"""The simulation's options as values that cannot be misspelt, and their
+defaults, stated once.
+
+Each option is a string enum: `Scheme.PARTITIONED` and "partitioned" are the
+same value (equal, same hash, so the same compiled function), and a string is
+checked when a StepConfig is made (`parse`), never left to fall through to
+some other branch.
+"""
+
+import enum
+
+
+class _Option(enum.StrEnum):
+    # Hash and print as the plain string, so a member and its string are
+    # interchangeable as dict keys and in reprs.
+    __hash__ = str.__hash__
+
+    def __repr__(self):
+        return repr(self.value)
+
+
+class Scheme(_Option):
+    """How a step solves the tissue and floor equations (hipjax.newmark)."""
+
+    MONOLITHIC = "monolithic"
+    PARTITIONED = "partitioned"
+
+
+class SpringLaw(_Option):
+    """The trilinear tissue spring (hipjax.tissue.spring)."""
+
+    NESTED = "nested"
+    STAGE = "stage"
+
+
+class Spring(_Option):
+    """The spring's corners: exact, or rounded over a width (hipjax.tissue)."""
+
+    EXACT = "exact"
+    SMOOTH = "smooth"
+
+
+class Contact(_Option):
+    """The contact's damping law (hipjax.tissue.contact_force)."""
+
+    KELVIN_VOIGT = "kelvin_voigt"
+    HUNT_CROSSLEY = "hunt_crossley"
+
+
+def values(kind):
+    """The valid strings of an option, in order."""
+    return tuple(m.value for m in kind)
+
+
+# The defaults. Results for people (predict, trajectory, sensitivity, sobol,
+# population) use the exact spring, the published law. The traceable,
+# differentiated paths (model.config and model.kernel, fitting, floor design)
+# use the smooth one, whose derivative does not jump at the corners; its
+# peaks differ from the exact spring's by about 1e-6 relative at WIDTH_M
+# (docs/numerics.md).
+SCHEME = Scheme.MONOLITHIC
+SPRING_LAW = SpringLaw.NESTED
+CONTACT = Contact.KELVIN_VOIGT
+SPRING_FOR_RESULTS = Spring.EXACT
+SPRING_FOR_GRADIENTS = Spring.SMOOTH
+WIDTH_M = 1e-5
+
+
+def parse(kind, value, name):
+    """`value` as a member of the enum `kind`; a ValueError naming the option
+    `name` and its valid values otherwise."""
+    try:
+        return kind(value)
+    except ValueError:
+        raise ValueError(f"{name} '{value}' must be one of "
+                         f"{[m.value for m in kind]}") from None
