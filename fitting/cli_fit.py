@@ -48,6 +48,7 @@ def run(args):
     warnings = _warnings(names, problem, t_peak, ci)
     for text in warnings:
         print(f"warning: {text}", file=sys.stderr)
+    t = problem.targets
     report = {
         "parameters": parameters,
         "fitted": names,
@@ -55,9 +56,9 @@ def run(args):
         "ci95": {k: ([_finite(v) for v in ci[k]] if k in ci else None) for k in parameters},
         "warnings": warnings,
         "residuals": [{"row": i + 1,
-                       "target_peak_N": None if problem.is_range[i] else _float(problem.targets[i]),
-                       "target_low_N": _float(problem.low[i]) if problem.is_range[i] else None,
-                       "target_high_N": _float(problem.high[i]) if problem.is_range[i] else None,
+                       "target_peak_N": None if t.is_range[i] else _float(t.peak_N[i]),
+                       "target_low_N": _float(t.low_N[i]) if t.is_range[i] else None,
+                       "target_high_N": _float(t.high_N[i]) if t.is_range[i] else None,
                        "fitted_peak_N": float(peaks[i]), "rel_error": float(residuals[i]),
                        "time_to_peak_s": float(t_peak[i]),
                        "peak_reached": bool(reached[i])} for i in range(len(peaks))],
@@ -69,9 +70,10 @@ def run(args):
     if getattr(args, "plot", None):
         from hipjax import plots
 
-        targets = np.where(np.asarray(problem.is_range)[:, None],
-                           np.column_stack([problem.low, problem.high]),
-                           np.asarray(problem.targets)[:, None] * np.ones((1, 2)))
+        t = problem.targets
+        targets = np.where(np.asarray(t.is_range)[:, None],
+                           np.column_stack([t.low_N, t.high_N]),
+                           np.asarray(t.peak_N)[:, None] * np.ones((1, 2)))
         plots.save(plots.parity(targets, {"fitted": peaks}, labels=[str(i + 1) for i in
                                                                    range(len(peaks))],
                                 title="Fitted vs target peak"), args.plot)
@@ -97,7 +99,7 @@ def _finite(x):
 
 def _warnings(names, problem, t_peak, ci):
     out = []
-    n_targets = len(problem.targets)
+    n_targets = len(problem.targets.peak_N)
     if len(names) >= n_targets:
         out.append(f"{len(names)} free parameters for {n_targets} targets: the fit can match "
                    "every target exactly and still mean nothing; free fewer parameters or add "

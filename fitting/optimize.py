@@ -1,8 +1,10 @@
 """Optimisers from optax: Adam for robustness, then L-BFGS to finish; multistart."""
 
 import dataclasses
+import functools
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,33 +41,60 @@ def _progress(enabled):
     return say
 
 
-def _compiled(problem, learning_rate):
-    """Compiled optimiser steps, cached on the problem: the targets are an
-    argument, so refits with new targets (bootstrap, noisy replicates) reuse
-    them."""
-    cache = problem.__dict__.setdefault("_compiled", {})
-    if learning_rate in cache:
-        return cache[learning_rate]
+@functools.partial(jax.jit, static_argnames=("learning_rate", "steps"))
+def _adam(problem, z, learning_rate, steps):
+    """`steps` Adam steps from z in one compiled scan: (z, loss at each step)."""
     adam = optax.adam(learning_rate)
-    lbfgs = optax.lbfgs()
 
-    @jax.jit
-    def adam_step(z, state, data):
-        value, grad = jax.value_and_grad(problem.loss)(z, data)
+    def step(carry, _):
+        z, state = carry
+        value, grad = jax.value_and_grad(problem.loss)(z)
         updates, state = adam.update(grad, state)
-        return optax.apply_updates(z, updates), state, value
+        return (optax.apply_updates(z, updates), state), value
 
-    @jax.jit
-    def lbfgs_step(z, state, data):
-        def fun(y):
-            return problem.loss(y, data)
-        value, grad = optax.value_and_grad_from_state(fun)(z, state=state)
-        updates, state = lbfgs.update(grad, state, z, value=value, grad=grad, value_fn=fun)
-        return optax.apply_updates(z, updates), state, value, jnp.linalg.norm(grad)
+    (z, _), values = jax.lax.scan(step, (z, adam.init(z)), None, length=steps)
+    return z, values
 
-    cache[learning_rate] = (adam_step, lbfgs_step, jax.jit(jax.value_and_grad(problem.loss)),
-                            lbfgs)
-    return cache[learning_rate]
+
+class _Lbfgs(NamedTuple):
+    i: jax.Array
+    z: jax.Array
+    state: optax.OptState
+    previous: jax.Array
+    stalled: jax.Array
+    history: jax.Array
+    stop: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("steps",))
+def _lbfgs(problem, z, previous, steps, gtol):
+    """optax's L-BFGS from z in one compiled while loop, until the gradient
+    norm is below gtol (z then stays where it was measured), the loss changed
+    by at most 1e-14 relative three steps running, or `steps` steps.
+    previous: the loss before the first step (inf: none).
+    Returns (z, steps taken, loss at each step, whether it stalled)."""
+    solver = optax.lbfgs()
+    fun = problem.loss
+
+    def body(c):
+        value, grad = optax.value_and_grad_from_state(fun)(c.z, state=c.state)
+        updates, state = solver.update(grad, c.state, c.z, value=value, grad=grad,
+                                       value_fn=fun)
+        met = jnp.linalg.norm(grad) < gtol
+        tiny = jnp.abs(c.previous - value) <= 1e-14 * jnp.maximum(1e-12, jnp.abs(value))
+        stalled = jnp.where(met, c.stalled, jnp.where(tiny, c.stalled + 1, 0))
+        return _Lbfgs(c.i + 1, jnp.where(met, c.z, optax.apply_updates(c.z, updates)), state,
+                      value, stalled, c.history.at[c.i].set(value), met | (stalled >= 3))
+
+    start = _Lbfgs(jnp.asarray(0), z, solver.init(z), jnp.asarray(previous, z.dtype),
+                   jnp.asarray(0), jnp.full(steps, jnp.nan, z.dtype), jnp.asarray(False))
+    end = jax.lax.while_loop(lambda c: (c.i < steps) & ~c.stop, body, start)
+    return end.z, end.i, end.history, end.stalled >= 3
+
+
+@jax.jit
+def _value_and_grad(problem, z):
+    return jax.value_and_grad(problem.loss)(z)
 
 
 def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.1,
@@ -80,8 +109,6 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     stalled at a loss that no further L-BFGS step lowers.
     """
     say = _progress(sys.stderr.isatty() if progress is None else progress)
-    adam_step, lbfgs_step, value_and_grad, lbfgs = _compiled(problem, learning_rate)
-    data = problem.data
     rng = np.random.default_rng(seed)
     lower, upper = np.asarray(problem.lower), np.asarray(problem.upper)
     starts = [np.asarray(problem.z0 if z0 is None else z0, float)]
@@ -90,38 +117,24 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     best = None
     records = []
     for k, z in enumerate(starts):
+        say(f"\rstart {k + 1}/{len(starts)}  adam {adam_steps}, then lbfgs up to "
+            f"{lbfgs_steps} steps", end="")
         z = jnp.asarray(z)
         history = []
-        state = optax.adam(learning_rate).init(z)
-        for i in range(adam_steps):
-            z, state, value = adam_step(z, state, data)
-            history.append(float(value))
-            if i % 25 == 0:
-                say(f"\rstart {k + 1}/{len(starts)}  adam {i:4d}  loss {history[-1]:.4e}", end="")
-        state = lbfgs.init(z)
-        stalled = 0
-        for i in range(lbfgs_steps):
-            z_new, state, value, gnorm = lbfgs_step(z, state, data)
-            history.append(float(value))
-            if float(gnorm) < gtol:
-                break
-            z = z_new
-            change = abs(history[-2] - history[-1]) if len(history) > 1 else np.inf
-            if change <= 1e-14 * max(1e-12, abs(history[-1])):
-                stalled += 1
-                if stalled >= 3:
-                    break
-            else:
-                stalled = 0
-            if i % 10 == 0:
-                say(f"\rstart {k + 1}/{len(starts)}  lbfgs {i:4d}  loss {history[-1]:.4e}", end="")
-        value, grad = value_and_grad(z, data)
+        previous = np.inf
+        if adam_steps > 0:
+            z, values = _adam(problem, z, learning_rate, adam_steps)
+            history = [float(v) for v in np.asarray(values)]
+            previous = history[-1]
+        z, taken, values, stalled = _lbfgs(problem, z, previous, lbfgs_steps, gtol)
+        history += [float(v) for v in np.asarray(values)[: int(taken)]]
+        value, grad = _value_and_grad(problem, z)
         gnorm = float(jnp.linalg.norm(grad))
         records.append((k, float(value)))
         say(f"\rstart {k + 1}/{len(starts)}  done       loss {float(value):.4e}  "
             f"|grad| {gnorm:.1e}")
         if best is None or float(value) < best[1]:
-            best = (z, float(value), gnorm, history, stalled >= 3)
+            best = (z, float(value), gnorm, history, bool(stalled))
     z, value, gnorm, history, stalled = best
     values = {n: float(v) for n, v in zip(problem.names, problem.values(z))}
     small = gnorm < max(gtol, 1e-6 * max(value, 1e-12))

@@ -8,6 +8,8 @@ Loss = 0.5 sum_i w_i rho(r_i) + priors, rho(r) = r^2 ("relative", "log") or
 the Huber function with knee `huber_delta` ("huber", robust to outliers).
 """
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,6 +25,37 @@ LOSSES = ("relative", "log", "huber")
 CASE_COLUMNS = ("target_peak_N", "target_low_N", "target_high_N", "weight")
 
 
+class Targets(NamedTuple):
+    """The target of every case, one array each (the compiled functions take
+    them as an argument: new targets reuse one compilation).
+
+    peak_N: point target (1.0 where the case has a range); low_N, high_N: the
+    range (1.0 where a point); is_range; weight (1.0 where not given).
+    """
+
+    peak_N: jax.Array
+    low_N: jax.Array
+    high_N: jax.Array
+    is_range: jax.Array
+    weight: jax.Array
+
+
+class _Fixed:
+    """What a Problem's compiled functions close over: compared by identity,
+    so every Problem made from one (Problem.with_targets) shares them."""
+
+    __slots__ = ("cases", "params", "specs", "names", "loss_kind", "huber_delta",
+                 "subjects", "cfg", "lower", "upper", "z0")
+
+    def __init__(self, **fields):
+        for name in self.__slots__:
+            object.__setattr__(self, name, fields[name])
+
+    def __setattr__(self, name, value):
+        raise AttributeError("a Problem is immutable")
+
+
+@jax.tree_util.register_pytree_node_class
 class Problem:
     """Peak-force targets for a set of cases under a parameter set.
 
@@ -36,39 +69,86 @@ class Problem:
             "stiffness_exponent_F", ...; "damping" frees the classes that hold
             a case), with default bounds and transforms.
         loss: "relative", "log" or "huber".
+
+    Immutable, and a pytree whose only leaves are its `targets`: jitted
+    functions of a Problem (fitting.optimize) compile once per problem and
+    run again for `problem.with_targets(new)`. The simulation runs with the
+    smooth spring (hipjax.options.SPRING_FOR_GRADIENTS) at dt (default
+    model.DEFAULT_DT_S), for 1.5 times the model's end time.
     """
+
+    __slots__ = ("_fixed", "targets")
 
     def __init__(self, cases, params, specs, *, loss="relative", huber_delta=0.1,
                  target_column="target_peak_N", spring_law=options.SPRING_LAW, dt=None):
         if loss not in LOSSES:
             raise ValueError(f"loss '{loss}' must be one of {list(LOSSES)}")
-        self.cases = cases.reset_index(drop=True)
+        cases = cases.reset_index(drop=True)
         if isinstance(params, str):
             params = hipjax.load_parameter_set(params)
-        params, specs = _resolve_specs(params, self.cases, specs)
-        self.params, self.specs = params, list(specs)
-        self.names = [s.name for s in self.specs]
-        self.loss_kind, self.huber_delta = loss, huber_delta
+        params, specs = _resolve_specs(params, cases, specs)
+        specs = tuple(specs)
         allowed = CASE_COLUMNS + (target_column,)
-        inputs, subjects, _, _, _ = hipjax.prepare(self.cases, parameter_set=params,
+        inputs, subjects, _, _, _ = hipjax.prepare(cases, parameter_set=params,
                                                    source="cases", allowed=allowed)
-        self.subjects = Subjects(*map(jnp.asarray, subjects))
-        self.targets, self.low, self.high, self.is_range = _targets(self.cases, target_column)
-        w = self.cases["weight"].to_numpy(float) if "weight" in self.cases else np.ones(len(cases))
-        self.weights = jnp.asarray(np.nan_to_num(w, nan=1.0))
         # Parameters move the peak time: leave room (and check peak_reached).
         base = model.gradient_config(model.config(
             inputs, dt=dt, spring=options.SPRING_FOR_GRADIENTS, spring_law=spring_law))
-        self.cfg = base._replace(n_steps=int(1.5 * base.n_steps))
-        self.lower = jnp.array([float(s.to_z(s.lower)) for s in self.specs])
-        self.upper = jnp.array([float(s.to_z(s.upper)) for s in self.specs])
-        self.z0 = jnp.array([float(s.to_z(s.initial)) for s in self.specs])
+        fixed = _Fixed(
+            cases=cases, params=params, specs=specs, names=tuple(s.name for s in specs),
+            loss_kind=loss, huber_delta=huber_delta,
+            subjects=Subjects(*map(jnp.asarray, subjects)),
+            cfg=base._replace(n_steps=int(1.5 * base.n_steps)),
+            lower=jnp.array([float(s.to_z(s.lower)) for s in specs]),
+            upper=jnp.array([float(s.to_z(s.upper)) for s in specs]),
+            z0=jnp.array([float(s.to_z(s.initial)) for s in specs]))
+        object.__setattr__(self, "_fixed", fixed)
+        object.__setattr__(self, "targets", _targets(cases, target_column))
+
+    def __setattr__(self, name, value):
+        raise AttributeError("a Problem is immutable: with_targets gives one with new targets")
+
+    @classmethod
+    def _made(cls, fixed, targets):
+        problem = object.__new__(cls)
+        object.__setattr__(problem, "_fixed", fixed)
+        object.__setattr__(problem, "targets", targets)
+        return problem
+
+    def tree_flatten(self):
+        return (self.targets,), self._fixed
+
+    @classmethod
+    def tree_unflatten(cls, fixed, children):
+        return cls._made(fixed, *children)
+
+    def with_targets(self, peak_N):
+        """The same cases with new point targets (a noisy replicate, a
+        bootstrap): the compiled functions are reused."""
+        peak = jnp.asarray(peak_N, dtype=float)
+        if peak.shape != self.targets.peak_N.shape:
+            raise ValueError(f"targets of shape {peak.shape} for {len(self.cases)} cases")
+        t = self.targets
+        return self._made(self._fixed, t._replace(peak_N=peak,
+                                                  is_range=jnp.zeros_like(t.is_range)))
+
+    cases = property(lambda self: self._fixed.cases)
+    params = property(lambda self: self._fixed.params)
+    specs = property(lambda self: self._fixed.specs)
+    names = property(lambda self: self._fixed.names)
+    loss_kind = property(lambda self: self._fixed.loss_kind)
+    huber_delta = property(lambda self: self._fixed.huber_delta)
+    subjects = property(lambda self: self._fixed.subjects)
+    cfg = property(lambda self: self._fixed.cfg)
+    lower = property(lambda self: self._fixed.lower)
+    upper = property(lambda self: self._fixed.upper)
+    z0 = property(lambda self: self._fixed.z0)
 
     def values(self, z):
         return [s.from_z(z[i]) for i, s in enumerate(self.specs)]
 
     def params_at(self, z):
-        return _spec.apply(self.params, self.names, self.values(z))
+        return _spec.apply(self.params, list(self.names), self.values(z))
 
     def simulate(self, z):
         """Results of every case at z."""
@@ -78,63 +158,49 @@ class Problem:
     def peaks(self, z):
         return self.simulate(z).peak_force_N
 
-    @property
-    def data(self):
-        """The targets and weights, passed to compiled functions as arguments so
-        that new targets (say, a noisy replicate) reuse one compilation."""
-        return (self.targets, self.low, self.high, self.is_range, self.weights)
-
-    def residuals(self, z, data=None):
+    def residuals(self, z):
         """Unweighted residuals, one per case."""
-        targets, low, high, is_range, _ = self.data if data is None else data
+        t = self.targets
         f = self.peaks(z)
         if self.loss_kind == "log":
-            point = jnp.log(f / targets)
+            point = jnp.log(f / t.peak_N)
         else:
-            point = (f - targets) / targets
-        below = (f - low) / low
-        above = (f - high) / high
-        ranged = jnp.where(f < low, below, jnp.where(f > high, above, 0.0))
-        return jnp.where(is_range, ranged, point)
+            point = (f - t.peak_N) / t.peak_N
+        below = (f - t.low_N) / t.low_N
+        above = (f - t.high_N) / t.high_N
+        ranged = jnp.where(f < t.low_N, below, jnp.where(f > t.high_N, above, 0.0))
+        return jnp.where(t.is_range, ranged, point)
 
-    def loss(self, z, data=None):
-        data = self.data if data is None else data
-        r = self.residuals(z, data)
+    def loss(self, z):
+        r = self.residuals(z)
         if self.loss_kind == "huber":
             # optax's Huber is 0.5 r^2 inside the knee: twice it continues r^2.
             rho = 2.0 * optax.losses.huber_loss(r, delta=self.huber_delta)
         else:
             rho = r**2
-        total = 0.5 * jnp.sum(data[4] * rho)
+        total = 0.5 * jnp.sum(self.targets.weight * rho)
         for i, s in enumerate(self.specs):
             if s.prior is not None:
                 mean, sd = s.prior
                 total = total + 0.5 * ((s.from_z(z[i]) - mean) / sd) ** 2
-        # Bounds as a stiff penalty keep the optimisers (L-BFGS included)
-        # unconstrained; a converged fit never touches it unless at a bound.
+        # Bounds as a stiff penalty keep the optimisers (L-BFGS and its line
+        # search included) unconstrained; a converged fit never touches it
+        # unless at a bound.
         outside = jnp.maximum(z - self.upper, 0.0) + jnp.maximum(self.lower - z, 0.0)
         return total + 1e4 * jnp.sum(outside**2)
-
-    def set_targets(self, targets):
-        """New point targets for the same cases (keeps the compiled functions)."""
-        self.targets = jnp.asarray(targets, dtype=float)
-        self.is_range = jnp.zeros_like(self.is_range)
 
     def jacobian(self, z):
         """d residuals / d z (n_cases x n_params), by forward mode: one JVP per
         parameter (on XLA:CPU, p separate JVPs through the scan run several
         times faster than jacfwd's p stacked tangents)."""
-        jvp = _jvp_fn(self)
         z = jnp.asarray(z)
-        return jnp.stack([jvp(z, jnp.zeros_like(z).at[i].set(1.0))
+        return jnp.stack([_residuals_jvp(self, z, jnp.zeros_like(z).at[i].set(1.0))
                           for i in range(z.size)], axis=1)
 
 
-def _jvp_fn(problem):
-    if not hasattr(problem, "_jvp"):
-        problem._jvp = jax.jit(lambda z, t, data: jax.jvp(
-            lambda y: problem.residuals(y, data), (z,), (t,))[1])
-    return lambda z, t: problem._jvp(z, t, problem.data)
+@jax.jit
+def _residuals_jvp(problem, z, tangent):
+    return jax.jvp(problem.residuals, (z,), (tangent,))[1]
 
 
 def _targets(cases, target_column):
@@ -153,8 +219,10 @@ def _targets(cases, target_column):
         raise hipjax.InputError("targets must be > 0 N (and low <= high)", source="cases",
                                 row=i + 1, column=target_column)
     fill = np.where(is_range, 1.0, point)
-    return (jnp.asarray(fill), jnp.asarray(np.nan_to_num(low, nan=1.0)),
-            jnp.asarray(np.nan_to_num(high, nan=1.0)), jnp.asarray(is_range))
+    w = cases["weight"].to_numpy(float) if "weight" in cases else np.ones(len(cases))
+    return Targets(jnp.asarray(fill), jnp.asarray(np.nan_to_num(low, nan=1.0)),
+                   jnp.asarray(np.nan_to_num(high, nan=1.0)), jnp.asarray(is_range),
+                   jnp.asarray(np.nan_to_num(w, nan=1.0)))
 
 
 def _resolve_specs(params, cases, specs):

@@ -65,7 +65,7 @@ def test_noisy_intervals_cover_the_truth_at_about_the_nominal_rate():
     hits, total, widths = 0, 0, []
     for _ in range(6):
         # One problem, new targets: the compiled optimiser steps are reused.
-        problem.set_targets(clean * (1 + 0.02 * rng.standard_normal(clean.size)))
+        problem = problem.with_targets(clean * (1 + 0.02 * rng.standard_normal(clean.size)))
         # gtol 1e-7 on a loss of ~2e-3: parameters to ~1e-5 relative, far
         # inside the ~5 % interval half-widths being checked.
         result = fit(problem, n_starts=1, adam_steps=0, lbfgs_steps=80, gtol=1e-7,
@@ -225,3 +225,34 @@ def test_huber_loss_is_the_documented_function():
     rho = np.where(np.abs(r) <= 0.1, r**2, 2 * 0.1 * np.abs(r) - 0.1**2)
     assert (np.abs(r) > 0.1).sum() >= 2  # both sides of the knee are exercised
     assert float(problem.loss(problem.z0)) == pytest.approx(0.5 * rho.sum(), rel=1e-12)
+
+
+def test_problem_is_immutable_and_new_targets_reuse_the_compilation():
+    from fitting import optimize
+
+    cases = synthetic_cases(n=4)
+    clean = truth_peaks(cases)
+    problem = make_problem(cases, clean, [1935.6, -1.4, 700.0])
+    with pytest.raises(AttributeError, match="immutable"):
+        problem.cfg = None
+    with pytest.raises(AttributeError, match="immutable"):
+        problem.targets = None
+    # Named targets, read from the cases' columns.
+    np.testing.assert_array_equal(np.asarray(problem.targets.peak_N), clean)
+    assert not np.asarray(problem.targets.is_range).any()
+    # A pytree whose leaves are the targets alone.
+    assert len(jax.tree.leaves(problem)) == len(problem.targets)
+    z = problem.z0
+    optimize._value_and_grad(problem, z)
+    compiled = optimize._value_and_grad._cache_size()
+    noisy = clean * 1.03
+    other = problem.with_targets(noisy)
+    value, _ = optimize._value_and_grad(other, z)
+    assert optimize._value_and_grad._cache_size() == compiled
+    # The same loss as a problem built from scratch on those targets (same
+    # program, same inputs: to rounding, 1e-12).
+    fresh = make_problem(cases, noisy, [1935.6, -1.4, 700.0])
+    assert float(value) == pytest.approx(float(fresh.loss(z)), rel=1e-12)
+    assert float(problem.loss(z)) != pytest.approx(float(value), rel=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        problem.with_targets(clean[:2])
