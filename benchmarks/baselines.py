@@ -5,7 +5,7 @@
   acceleration form, Newton on the exact piecewise spring).
 - scalar_newmark: one subject, plain Python floats (the paper's MATLAB-style
   script).
-- scipy_peak: solve_ivp per subject (tests/reference.py's equations).
+- scipy_peak: solve_ivp per subject (hipjax/reference.py's equations).
 """
 
 import numpy as np

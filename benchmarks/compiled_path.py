@@ -3,15 +3,13 @@
     PYTHONPATH=OLD_TREE python benchmarks/compiled_path.py --label before
     python benchmarks/compiled_path.py --label after
 
-10,000 subjects of benchmarks/run.py's cohort (catalogue floors), 2,000 fixed
+10,000 subjects of hipjax.synthetic.standing (catalogue floors), 2,000 fixed
 steps, exact spring, float64, on 2 CPU devices and on 1; median of --repeats.
 Works with trees from before model.simulate_batch (devices.simulate_chunked).
 """
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -23,8 +21,7 @@ import jax  # noqa: E402
 import hipjax  # noqa: E402,F401
 from hipjax import model  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run import cohort  # noqa: E402
+from hipjax.synthetic import standing as cohort  # noqa: E402
 
 
 def main(argv=None):

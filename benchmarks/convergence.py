@@ -1,6 +1,6 @@
 """Convergence study behind hipjax's defaults (time step, smoothing width,
 Newton iterations), against the SciPy DOP853 reference at rtol 1e-10 with the
-exact piecewise spring (tests/reference.py).
+exact piecewise spring (hipjax/reference.py).
 
     python benchmarks/convergence.py [--n 40] [--out benchmarks/convergence.md]
 
@@ -16,14 +16,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT))
 
 import hipjax  # noqa: E402,F401
-import reference  # noqa: E402
-from helpers import floor_tuple, inputs  # noqa: E402
-from test_integrator import random_subjects  # noqa: E402
+from hipjax import reference  # noqa: E402
+from hipjax.synthetic import cases as random_subjects  # noqa: E402
+from hipjax.synthetic import floor_tuple  # noqa: E402
+from hipjax.synthetic import one as inputs  # noqa: E402
 from hipjax import model  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 """Accuracy of the peak's derivatives: hipjax (forward-mode autodiff of the discrete
 model, with the refined peak or the grid maximum) against central differences of the
-SciPy reference's peak (tests/reference.py, DOP853 at rtol 1e-10).
+SciPy reference's peak (hipjax/reference.py, DOP853 at rtol 1e-10).
 
     python benchmarks/derivatives.py [--n 12] [--seed 7]
 
@@ -8,20 +8,16 @@ Errors are in elasticity units, |dF/dp - FD| p / F.
 """
 
 import argparse
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT))
 
 import hipjax  # noqa: E402,F401
-import reference  # noqa: E402
-from helpers import floor_tuple, inputs  # noqa: E402
-from test_integrator import random_subjects  # noqa: E402
+from hipjax import reference  # noqa: E402
+from hipjax.synthetic import cases as random_subjects  # noqa: E402
+from hipjax.synthetic import floor_tuple  # noqa: E402
+from hipjax.synthetic import one as inputs  # noqa: E402
 from hipjax import model  # noqa: E402
 
 FIELDS = {"velocity_m_s": "v", "effective_mass_kg": "m", "stiffness_N_per_m": "k",

@@ -1,24 +1,20 @@
 """Accuracy of the layered stack (body, tissue, protector, floor) against the
-SciPy reference of tests/reference.py (LSODA, rtol 1e-10, the same window),
-on random subjects and floors (tests/helpers.random_batch) under random pads
+SciPy reference of hipjax/reference.py (LSODA, rtol 1e-10, the same window),
+on random subjects and floors (hipjax.synthetic.past_range) under random pads
 of 5-30 mm (and a run with every pad 5-6 mm thin).
 
     python benchmarks/protector_accuracy.py --n 100 --seed 3
 """
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from helpers import random_batch  # noqa: E402
-from test_protector import _pads, reference_row  # noqa: E402
-
-from hipjax import model  # noqa: E402
+from hipjax import model
+from hipjax.reference import protected_row as reference_row
+from hipjax.synthetic import pads as _pads
+from hipjax.synthetic import past_range as random_batch
 
 
 def errors(n, seed, thin, thick):

@@ -18,10 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from hipjax import devices  # noqa: E402  (before JAX starts: see main)
 
@@ -30,35 +26,13 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import hipjax  # noqa: E402,F401  (float64 on)
-import baselines  # noqa: E402
-import reference  # noqa: E402
-from hipjax import model  # noqa: E402
+import baselines  # noqa: E402  (benchmarks/, this script's folder)
+from hipjax import model, reference  # noqa: E402
+from hipjax.synthetic import standing as cohort  # noqa: E402
 from hipjax.newmark import ModelInputs  # noqa: E402
 
 GRADIENT_10 = model.GRADIENT_FIELDS + ("threshold_1", "threshold_2", "stage2_factor",
                                        "stage3_factor")
-
-
-def cohort(n, seed=0, rigid_only=False):
-    """n subjects across the input range (BMI 17-38, all floors)."""
-    rng = np.random.default_rng(seed)
-    sex = rng.integers(0, 2, n)
-    bmi = rng.uniform(17, 38, n)
-    k = np.where(sex == 1, 395.6e3 * bmi**-0.755, 1935.6e3 * bmi**-1.4)
-    stt = np.where(sex == 1, 3.8429 * bmi - 45.254, 2.4991 * bmi - 14.189) * 1e-3
-    height = rng.uniform(1.5, 1.9, n)
-    m = 0.35 * bmi * height**2
-    v = 2.72 * np.sqrt(height)
-    c = rng.uniform(150, 1100, n)
-    floors = np.array([(1.0, 1.0), (263e3, 0.015), (95e3, 0.045), (67e3, 0.075), (59e3, 0.105)])
-    pick = np.zeros(n, int) if rigid_only else rng.integers(0, 5, n)
-    rigid = pick == 0
-    kf = floors[pick, 0]
-    mf = np.where(rigid, 1.0, 0.04 * 46.6 * floors[pick, 1])
-    zeta = np.where(rigid, 0.0, 0.1)
-    ones = np.ones(n)
-    return ModelInputs(m, v, k, stt, c, 0.1865 * ones, 0.373 * ones, 2.24 * ones, 2.74 * ones,
-                       mf, kf, zeta, rigid, 9.81 * ones)
 
 
 def timed(fn, repeats):

@@ -1,26 +1,21 @@
 """Accuracy on thin, light and stiff floors: hipjax with and without its per-subject
-time steps, against SciPy LSODA at rtol 1e-10 (tests/reference.py).
+time steps, against SciPy LSODA at rtol 1e-10 (hipjax/reference.py).
 
     python benchmarks/wide_domain.py [--n 200] [--seed 5]
 
-Subjects are drawn from tests/helpers.wide_batch (the domain is in its docstring).
+Subjects are drawn from hipjax.synthetic.wide (the domain is in its docstring).
 """
 
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT))
 
 import hipjax  # noqa: E402,F401
-import helpers  # noqa: E402
-import reference  # noqa: E402
+from hipjax import reference, synthetic  # noqa: E402
 from hipjax import model  # noqa: E402
 
 
@@ -41,7 +36,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=5)
     args = ap.parse_args(argv)
-    p = helpers.wide_batch(args.n, args.seed)
+    p = synthetic.wide(args.n, args.seed)
     cfg = model.config(p, spring="exact")
     window = cfg.n_steps * cfg.dt
     t0 = time.perf_counter()

@@ -5,7 +5,7 @@ A light floor (M_f = A rho t) under the tissue has a fast mode, of rate
 does not resolve it; hipjax then runs that subject at a finer step
 (model.step_levels). The reference is SciPy's LSODA (it switches to a stiff
 method where the floor mode needs one) at rtol 1e-10 on the independently
-written equations of tests/reference.py, over the same window [0, T] as the
+written equations of hipjax/reference.py, over the same window [0, T] as the
 simulation. (Radau, tried first, is off by up to 97 % on a row where the body
 leaves the floor: the contact law's kinks defeat its step control; LSODA agrees
 with DOP853 to 3e-10 there.)
@@ -16,8 +16,7 @@ import functools
 import numpy as np
 import pytest
 
-import reference
-from hipjax import model
+from hipjax import model, reference
 from hipjax.newmark import ModelInputs
 from helpers import wide_batch
 

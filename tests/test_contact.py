@@ -7,9 +7,8 @@ import pandas as pd
 import pytest
 
 import hipjax
-import reference
 from helpers import floor_tuple, inputs
-from hipjax import model
+from hipjax import model, reference
 
 CASES = [(25.6, 0.99, 28e3, 0.037, 556.0, 2.74, "rigid"),
          (30.0, 3.1, 60e3, 0.025, 900.0, 3.36, "rigid"),

@@ -4,10 +4,10 @@ import jax
 import numpy as np
 import pytest
 
-import reference
 import helpers
 from helpers import floor_tuple, inputs
-from hipjax import model
+from hipjax import model, reference
+from hipjax.synthetic import cases as random_subjects
 from hipjax.newmark import StepConfig, simulate
 
 run = jax.jit(simulate, static_argnums=1)
@@ -36,25 +36,6 @@ def test_linear_kelvin_voigt_closed_form(m, v, k, c):
     # Newmark's error at dt = 1e-5 s: (w dt)^2 ~ 1e-6 relative; the discrete
     # max adds at most (w dt)^2 / 8. 1e-5 leaves a margin of ten.
     assert abs(float(res.peak_force_N) / exact - 1) < 1e-5
-
-
-def random_subjects(seed, n):
-    """Subjects across the issue's input range: BMI 17-38, all floors,
-    damping 150-1100 N s/m, velocity 0.8-4 m/s."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        sex = rng.integers(2)
-        bmi = rng.uniform(17, 38)
-        if sex:
-            k, stt = 395.6e3 * bmi**-0.755, 1e-3 * (3.8429 * bmi - 45.254)
-        else:
-            k, stt = 1935.6e3 * bmi**-1.4, 1e-3 * (2.4991 * bmi - 14.189)
-        m = rng.uniform(0.35, 0.43) * bmi * rng.uniform(1.5, 1.9) ** 2
-        floor = ["rigid", "firm", "semifirm", "semisoft", "soft"][i % 5]
-        out.append((m, rng.uniform(0.8, 4.0), k, stt, rng.uniform(150, 1100),
-                    [2.74, 3.36][i % 2], floor))
-    return out
 
 
 @pytest.mark.parametrize("case", random_subjects(0, 10))

@@ -8,9 +8,8 @@ import pandas as pd
 import pytest
 
 import hipjax
-import reference
 from helpers import inputs
-from hipjax import data, model
+from hipjax import data, model, reference
 from fitting import observe
 
 M, V, K = 30.0, 2.0, 30e3

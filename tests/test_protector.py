@@ -5,41 +5,15 @@ import jax
 import numpy as np
 import pytest
 
-import reference
 from helpers import random_batch
-from hipjax import model, newmark, protector, stack
+from hipjax import model, newmark, protector, reference, stack
 from hipjax.newmark import ModelInputs
-
-
-def _pads(n, seed, thin=0.005, thick=0.03):
-    """Random pads: thickness 5-30 mm, initial stiffness 1e5-2e6 N/m, plateau
-    300-5000 N or none (every other row), crush strain 0.5-0.9, mass 30-300 g,
-    damping 0-200 N s/m, load share 0-0.5."""
-    rng = np.random.default_rng(seed)
-    log_uniform = lambda lo, hi: np.exp(rng.uniform(np.log(lo), np.log(hi), n))  # noqa: E731
-    plateau = np.where(np.arange(n) % 2 == 0, log_uniform(300, 5000), protector.NO_PLATEAU_N)
-    return protector.make(np.ones(n, bool), thickness_m=rng.uniform(thin, thick, n),
-                          stiffness_N_per_m=log_uniform(1e5, 2e6), plateau_force_N=plateau,
-                          densification_strain=rng.uniform(0.5, 0.9, n),
-                          mass_kg=rng.uniform(0.03, 0.3, n),
-                          damping_N_s_per_m=rng.uniform(0, 200, n),
-                          load_share=rng.uniform(0, 0.5, n))
+from hipjax.reference import protected_row as reference_row
+from hipjax.synthetic import pads as _pads
 
 
 def _np(tree):
     return type(tree)(*(np.asarray(x) for x in tree))
-
-
-def reference_row(p, pads, i, window):
-    """(peak on the femur, max pad compression) of row i from tests/reference.py."""
-    P, Q = _np(p), _np(pads)
-    mf, kf = P.floor_mass_kg[i], P.floor_stiffness_N_per_m[i]
-    floor = None if P.rigid[i] else (mf, kf, 2 * P.floor_damping_ratio[i] * np.sqrt(kf * mf))
-    pad = (Q.stiffness_N_per_m[i], Q.densification_strain[i] * Q.thickness_m[i],
-           Q.damping_N_s_per_m[i], Q.mass_kg[i], Q.load_share[i], Q.plateau_force_N[i])
-    return reference.peak_force_protected(
-        P.effective_mass_kg[i], P.velocity_m_s[i], P.stiffness_N_per_m[i], P.thickness_m[i],
-        P.damping_N_s_per_m[i], P.stage3_factor[i], pad, floor=floor, window=window)
 
 
 def test_without_a_pad_the_stack_is_the_two_mass_model():
@@ -77,7 +51,7 @@ N = 10
 def test_protected_peaks_match_the_scipy_reference(seed, thin, thick):
     # Rigid, catalogue and custom floors (random_batch) under random pads, the
     # second case all 5-6 mm thin. Reference: the equations written out again
-    # (tests/reference.py), LSODA at rtol 1e-10 over the same window.
+    # (hipjax/reference.py), LSODA at rtol 1e-10 over the same window.
     # hipjax promises 1e-3. Measured max 1.3e-6 (rows planned at the step their
     # reached compression needs: model.FIRST_REACH, REACH_MARGIN; with every row
     # at the step of its stiffest possible tangent it was 7e-9); 1e-5 leaves a
@@ -100,7 +74,7 @@ def test_undamped_stack_energy_balance():
     #     M v^2 / 2 + M g X = F^2 / (2 k) + E_p(d_p),   X = F / k + d_p,
     # with d_p the pad compression at which its law gives F (SciPy brentq) and
     # E_p its integral (SciPy quad at epsrel 1e-12), on the law of
-    # tests/reference.py. F from brentq at xtol 1e-9 N.
+    # hipjax/reference.py. F from brentq at xtol 1e-9 N.
     # The check is on X, the body's travel: the 1 g pad's own mode, struck at
     # contact, rings with a force amplitude of ~1 % of F (dv sqrt(k m_p)), but
     # it moves the pad between its two springs, not the 30 kg body; what it

@@ -1,5 +1,6 @@
 """Independent reference: the same equations in continuous time, integrated by
-SciPy's DOP853 at tight tolerance with the exact piecewise spring.
+SciPy's DOP853 at tight tolerance with the exact piecewise spring. The tests
+and benchmarks check hipjax against it; a user can too.
 
 Nothing here imports hipjax's integrator: the model is written out again in
 NumPy, so an error in hipjax's force law or equations would show up as a
@@ -137,3 +138,18 @@ def peak_force_protected(m, v, k, stt, c, t3, pad, floor=None, g=9.81, window=0.
     else:
         peak = forces[i]
     return peak, float(np.max(ys[1] - ys[2]))
+
+
+def protected_row(p, pads, i, window):
+    """(peak on the femur, max pad compression) of row i of a batch (p:
+    ModelInputs, pads: ProtectorInputs, read by field name only) by
+    peak_force_protected."""
+    P = type(p)(*(np.asarray(x) for x in p))
+    Q = type(pads)(*(np.asarray(x) for x in pads))
+    mf, kf = P.floor_mass_kg[i], P.floor_stiffness_N_per_m[i]
+    floor = None if P.rigid[i] else (mf, kf, 2 * P.floor_damping_ratio[i] * np.sqrt(kf * mf))
+    pad = (Q.stiffness_N_per_m[i], Q.densification_strain[i] * Q.thickness_m[i],
+           Q.damping_N_s_per_m[i], Q.mass_kg[i], Q.load_share[i], Q.plateau_force_N[i])
+    return peak_force_protected(
+        P.effective_mass_kg[i], P.velocity_m_s[i], P.stiffness_N_per_m[i], P.thickness_m[i],
+        P.damping_N_s_per_m[i], P.stage3_factor[i], pad, floor=floor, window=window)
