@@ -3,8 +3,9 @@ floor-design, rig, protector-design.
 
 One function per subcommand. Before JAX starts (hence the lazy imports) the
 simulation commands ask XLA for one CPU device per core (`population --devices N`
-for N), so that batches are spread over all cores. `fit` is the one place where hipjax reaches the
-calibration package `fitting`, lazily; the simulator modules never import it.
+for N), so that batches are spread over all cores. `fit` comes from the
+calibration package `fitting` through the `hipjax.commands` entry point
+(fitting.command): hipjax never imports fitting by name.
 """
 
 import argparse
@@ -130,11 +131,6 @@ def cmd_predict(args):
 def cmd_reproduce(args):
     from hipjax import reproduce
     return reproduce.main(out_dir=args.out, as_json=args.json)
-
-
-def cmd_fit(args):
-    from fitting import cli_fit  # the CLI sits on top of both packages
-    return cli_fit.run(args)
 
 
 def cmd_sensitivity(args):
@@ -368,6 +364,24 @@ def _parser(sub, name, help, *examples):
                           epilog=_examples(*examples))
 
 
+COMMANDS_GROUP = "hipjax.commands"
+
+
+def _add_plugins(sub, sets):
+    """Subcommands that other installed packages register under the
+    `hipjax.commands` entry point (fitting's `fit`): each entry is a function
+    f(subparsers, make_parser, sets_help). One that fails to load is reported
+    and left out; the other commands still run."""
+    from importlib.metadata import entry_points
+
+    for entry in sorted(entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
+        try:
+            entry.load()(sub, _parser, sets)
+        except Exception as e:  # noqa: BLE001  (a broken plugin must not take the CLI down)
+            print(f"hipjax: command '{entry.name}' ({entry.value}) did not load: {e}",
+                  file=sys.stderr)
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="hipjax", description="Hip impact force in a sideways "
                                  "fall (Lau et al. 2022), differentiable, in JAX.",
@@ -377,7 +391,19 @@ def build_parser():
     ap.add_argument("--version", action="version", version=f"hipjax {_version()}")
     sub = ap.add_subparsers(dest="command", required=True)
     sets = "a parameter set name (data/parameters.csv) or a `hipjax fit` result .json"
+    _add_predict(sub, sets)
+    _add_reproduce(sub, sets)
+    _add_plugins(sub, sets)
+    _add_sensitivity(sub, sets)
+    _add_sobol(sub, sets)
+    _add_population(sub, sets)
+    _add_floor_design(sub, sets)
+    _add_rig(sub, sets)
+    _add_protector_design(sub, sets)
+    return ap
 
+
+def _add_predict(sub, sets):
     p = _parser(sub, "predict", "peak hip force of one subject (flags) or a CSV batch",
                 "hipjax predict --sex F --height-m 1.70 --mass-kg 59.6 --floor soft",
                 "hipjax predict --input subjects.csv --output results.csv --gradients",
@@ -401,6 +427,8 @@ def build_parser():
                         "nuts` file)")
     p.set_defaults(func=cmd_predict)
 
+
+def _add_reproduce(sub, sets):
     r = _parser(sub, "reproduce", "Lau et al. (2022) Tables 3, 4 and Figure 3",
                 "hipjax reproduce --output reproduce_out", "hipjax reproduce --json")
     r.add_argument("--output", "--out", dest="out", default="reproduce_out",
@@ -408,41 +436,8 @@ def build_parser():
     r.add_argument("--json", action="store_true", help="print the tables as JSON")
     r.set_defaults(func=cmd_reproduce)
 
-    f = _parser(sub, "fit", "calibrate parameters to measured peak forces",
-                "hipjax fit --input cases.csv --fit damping --output fit.json",
-                "hipjax fit --input cases.csv --fit stiffness --fit damping --loss huber",
-                "hipjax fit --method nuts --input data/calibration_targets.csv "
-                "--output posterior.json")
-    f.add_argument("--input", "--cases", dest="cases", required=True,
-                   help="CSV: predict's columns plus target_peak_N (N) for --method lsq; "
-                        "a calibration-targets file (data/calibration_targets.csv's "
-                        "columns) for map and nuts")
-    f.add_argument("--method", default="lsq", choices=["lsq", "map", "nuts"],
-                   help="lsq: least squares of the --fit parameters to target peaks "
-                        "(default); map: the posterior mode of the hierarchical model "
-                        "(fitting.bayes); nuts: its posterior by NUTS (numpyro)")
-    f.add_argument("--fit", action="append", default=None,
-                   help="lsq only: stiffness, damping, thickness or a parameter name "
-                        "(repeatable, required)")
-    f.add_argument("--chains", type=int, default=4, help="nuts: chains (default 4)")
-    f.add_argument("--draws", type=int, default=1000,
-                   help="nuts: draws per chain after warm-up (default 1000)")
-    f.add_argument("--warmup", type=int, default=300, help="nuts: warm-up steps (default 300)")
-    f.add_argument("--workers", type=int, default=1,
-                   help="nuts: processes the chains are split over (default 1; 2 on a 2-core "
-                        "CPU samples about 1.4x faster, with the same draws)")
-    f.add_argument("--target-column", default="target_peak_N",
-                   help="column of measured peak forces (N)")
-    f.add_argument("--output", help="JSON file to write")
-    f.add_argument("--plot", help="PNG parity plot of fitted against target peaks")
-    f.add_argument("--parameter-set", default=None, help=sets + " to start from")
-    f.add_argument("--loss", default="relative", choices=["relative", "log", "huber"],
-                   help="residual: relative error, log error, or Huber of the relative error")
-    f.add_argument("--bmi-classes", default=None,
-                   help="damping class scheme: who4, who3 or sex (default: the set's)")
-    f.add_argument("--starts", type=int, default=4, help="multistart count")
-    f.set_defaults(func=cmd_fit)
 
+def _add_sensitivity(sub, sets):
     s = _parser(sub, "sensitivity", "elasticities of the peak force (forward-mode AD)",
                 "hipjax sensitivity --input subjects.csv --output elasticities.csv "
                 "--plot tornado.png")
@@ -453,6 +448,8 @@ def build_parser():
     s.add_argument("--parameter-set", default=None, help=sets)
     s.set_defaults(func=cmd_sensitivity)
 
+
+def _add_sobol(sub, sets):
     g = _parser(sub, "sobol", "first-order and total Sobol indices of the peak force",
                 "hipjax sobol --vary velocity_m_s=uniform:2.5,4 "
                 "--vary effective_mass_kg=uniform:20,40 --floor soft --n 2048",
@@ -475,6 +472,8 @@ def build_parser():
     g.add_argument("--plot", help="PNG bar chart of the indices")
     g.set_defaults(func=cmd_sobol)
 
+
+def _add_population(sub, sets):
     c = _parser(sub, "population", "peak-force distribution of a virtual cohort",
                 "hipjax population --subjects 100000 --floor all --threshold-N 4000 "
                 "--plot violins.png",
@@ -511,6 +510,8 @@ def build_parser():
     c.add_argument("--process-id", type=int, default=0, help="multi-host: this process")
     c.set_defaults(func=cmd_population)
 
+
+def _add_floor_design(sub, sets):
     d = _parser(sub, "floor-design", "floor stiffness and thickness minimising the peak",
                 "hipjax floor-design --subjects 256 --output floor.json",
                 "hipjax floor-design --min-stiffness-N-per-m 50000 --max-thickness-m 0.05")
@@ -537,6 +538,8 @@ def build_parser():
     d.add_argument("--plot", help="PNG of the objective over the optimiser's steps")
     d.set_defaults(func=cmd_floor_design)
 
+
+def _add_rig(sub, sets):
     t = _parser(sub, "rig", "a protector in the consensus test rig (Robinovitch et al. 2009: "
                 "3.4 m/s, 22-33 kg, 39-55 kN/m), against the unprotected rig",
                 "hipjax rig", "hipjax rig --protector 'Safehip Soft' --plot rig.png",
@@ -558,6 +561,8 @@ def build_parser():
     t.add_argument("--plot", help="PNG of the force-time curves, with the unprotected rig")
     t.set_defaults(func=cmd_rig)
 
+
+def _add_protector_design(sub, sets):
     e = _parser(sub, "protector-design", "pad thickness and stiffness minimising a cohort's "
                 "expected fracture probability, by gradient",
                 "hipjax protector-design --subjects 32 --max-thickness-mm 15 --grid 9 "
@@ -588,7 +593,6 @@ def build_parser():
     e.add_argument("--plot", help="PNG: the grid's map with both optima (with --grid), "
                    "else the objective by step")
     e.set_defaults(func=cmd_protector_design)
-    return ap
 
 
 def main(argv=None):

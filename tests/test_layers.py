@@ -1,0 +1,58 @@
+"""The layering: hipjax never imports fitting (the command line reaches it
+through an entry point), and the SciPy reference imports nothing of hipjax."""
+
+import ast
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+
+from hipjax import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def imported_modules(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            yield node.module
+
+
+def test_hipjax_never_imports_fitting_by_name():
+    found = {(p.name, m) for p in (ROOT / "hipjax").glob("*.py")
+             for m in imported_modules(p) if m == "fitting" or m.startswith("fitting.")}
+    assert not found
+
+
+def test_the_reference_is_written_without_hipjax():
+    modules = set(imported_modules(ROOT / "hipjax" / "reference.py"))
+    assert not {m for m in modules if m.split(".")[0] == "hipjax"}, modules
+
+
+def subcommands(parser):
+    action = next(a for a in parser._actions if a.dest == "command")
+    return set(action.choices)
+
+
+def test_fit_is_registered_through_the_entry_point(monkeypatch, capsys):
+    entries = metadata.entry_points(group=cli.COMMANDS_GROUP)
+    assert {e.name: e.value for e in entries}["fit"] == "fitting.command:add_command"
+    assert "fit" in subcommands(cli.build_parser())
+    # Without the entry point there is no fit: nothing else adds it.
+    monkeypatch.setattr(metadata, "entry_points", lambda group: [])
+    assert "fit" not in subcommands(cli.build_parser())
+    assert "predict" in subcommands(cli.build_parser())
+
+
+def test_a_broken_command_plugin_is_reported_and_the_rest_run(monkeypatch, capsys):
+    broken = metadata.EntryPoint("broken", "no_such_module_xyz:add", cli.COMMANDS_GROUP)
+    monkeypatch.setattr(metadata, "entry_points", lambda group: [broken])
+    parser = cli.build_parser()
+    assert "command 'broken' (no_such_module_xyz:add) did not load" in capsys.readouterr().err
+    args = parser.parse_args(["predict", "--sex", "F", "--height-m", "1.7", "--mass-kg", "60"])
+    assert args.command == "predict"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["broken"])
