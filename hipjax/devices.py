@@ -35,10 +35,21 @@ def use_all_cores(n=None):
     its backend; returns whether the setting took effect."""
     n = n or os.cpu_count() or 1
     flag = f"--xla_force_host_platform_device_count={n}"
-    if "jax" in sys.modules and jax._src.xla_bridge.backends_are_initialized():
+    if _backends_initialized():
         return jax.local_device_count() >= n
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
     return True
+
+
+def _backends_initialized():
+    """Whether JAX has started its backends (after which XLA_FLAGS are read no
+    more). JAX (0.10) has no public way to ask without starting them, so this
+    asks its private xla_bridge; should that move, it answers False, and
+    use_all_cores sets the flag, which then takes effect only in a fresh
+    process (the device count shows it)."""
+    bridge = getattr(getattr(jax, "_src", None), "xla_bridge", None)
+    ask = getattr(bridge, "backends_are_initialized", None)
+    return bool(ask()) if ask is not None else False
 
 
 def initialize_distributed(coordinator_address, num_processes, process_id):
