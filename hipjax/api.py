@@ -23,7 +23,8 @@ def _dtype(name):
 
 
 def prepare(frame, *, parameter_set=None, source="input", allowed=()):
-    """Validate and resolve a frame: (model inputs, Subjects, floor names, flags)."""
+    """Validate and resolve a frame: (model inputs, Subjects, floor names, flags,
+    the ParameterSet used)."""
     params = parameter_set if isinstance(parameter_set, _params.ParameterSet) else \
         _params.load(parameter_set or _params.DEFAULT_SET)
     subjects, floors, flags = _frame.to_subjects(frame, params, source=source,

@@ -609,10 +609,7 @@ def main(argv=None):
     try:
         _check_outputs(args)
         return args.func(args)
-    except InputError as err:
-        print(f"hipjax: error: {err}", file=sys.stderr)
-        return 2
-    except ValueError as err:
+    except ValueError as err:  # InputError (a bad row or column) is one
         print(f"hipjax: error: {err}", file=sys.stderr)
         return 2
     except BrokenPipeError:

@@ -178,11 +178,14 @@ def to_protectors(frame, *, source="input", default="none"):
 
 
 def to_subjects(frame, params, *, source="input", allowed=()):
-    """Validate a frame of subjects; returns (Subjects of numpy arrays, flags).
+    """Validate a frame of subjects; returns (Subjects of numpy arrays, floor
+    names, flags).
 
     flags is a dict row index -> list of warnings (rows without any are not
-    in it), e.g. a BMI outside the range
-    over which the regressions are trusted.
+    in it), e.g. a BMI outside the range over which the regressions are
+    trusted. The checks run in a fixed order (columns, required values, sex,
+    fall, floor, damping, tissue thickness, BMI), so the first error a frame
+    has is the one reported.
     """
     check_columns(frame, source, allowed)
     num = {c: _numbers(frame, c, source) for c in RANGES}
@@ -192,7 +195,58 @@ def to_subjects(frame, params, *, source="input", allowed=()):
             i = int(np.argmax(~given))
             raise InputError("missing value (required)", source=source, row=i + 1,
                              column=column)
+    sex = _sexes(frame, source)
+    fall_code = _falls(frame, num, source)
+    floor_text, k_f, t_f = _floors(frame, num, source)
+    bmi = tissue.bmi(num["height_m"][0], num["mass_kg"][0])
+    damping_given = num["tissue_damping_N_s_per_m"][1]
+    if not params.has_damping and not damping_given.all():
+        i = int(np.argmax(~damping_given))
+        raise InputError(
+            f"parameter set '{params.name}' has no tissue damping table: give "
+            "tissue_damping_N_s_per_m (N s/m) for every subject, e.g. 700",
+            source=source, row=i + 1, column="tissue_damping_N_s_per_m")
 
+    def value_or(column, default):
+        values, given = num[column]
+        return np.where(given, values, default)
+
+    def masked(column):
+        values, given = num[column]
+        return np.where(given, values, 0.0), given
+
+    subjects = Subjects(
+        sex=sex, height_m=num["height_m"][0], mass_kg=num["mass_kg"][0], fall=fall_code,
+        drop_height_m=value_or("drop_height_m", 0.0),
+        velocity_m_s=masked("velocity_m_s")[0], has_velocity=masked("velocity_m_s")[1],
+        effective_mass_kg=masked("effective_mass_kg")[0],
+        has_effective_mass=masked("effective_mass_kg")[1],
+        tissue_stiffness_N_per_m=masked("tissue_stiffness_N_per_m")[0],
+        has_tissue_stiffness=masked("tissue_stiffness_N_per_m")[1],
+        tissue_thickness_m=masked("tissue_thickness_m")[0],
+        has_tissue_thickness=masked("tissue_thickness_m")[1],
+        tissue_damping_N_s_per_m=masked("tissue_damping_N_s_per_m")[0],
+        has_tissue_damping=damping_given,
+        tissue_stiffness_factor=value_or("tissue_stiffness_factor", 1.0),
+        third_stage_factor=masked("third_stage_factor")[0],
+        has_third_stage_factor=masked("third_stage_factor")[1],
+        floor_rigid=floor_text == "rigid", floor_stiffness_N_per_m=k_f, floor_thickness_m=t_f,
+        floor_density_kg_per_m3=value_or("floor_density_kg_per_m3",
+                                         float(params.floor_density_kg_per_m3)),
+        floor_contact_area_m2=value_or("floor_contact_area_m2",
+                                       float(params.floor_contact_area_m2)),
+        floor_damping_ratio=value_or("floor_damping_ratio", float(params.floor_damping_ratio)),
+    )
+    _check_tissue(subjects, bmi, params, source)
+    flags = {}
+    for i in np.flatnonzero((bmi < BMI_RANGE[0]) | (bmi > BMI_RANGE[1])):
+        flags.setdefault(int(i), []).append(
+            f"bmi {bmi[i]:.1f} outside {BMI_RANGE[0]:g}-{BMI_RANGE[1]:g}")
+    return subjects, floor_text, flags
+
+
+def _sexes(frame, source):
+    """The sex code (tissue.SEXES) of every row."""
     names, codes = _text(frame, "sex", "")
     sex_of = np.empty(len(names), int)
     for j, name in enumerate(names):
@@ -200,8 +254,11 @@ def to_subjects(frame, params, *, source="input", allowed=()):
             raise InputError(f"sex '{name}' must be M or F", source=source,
                              row=_first_row(codes, j), column="sex")
         sex_of[j] = tissue.SEXES[_SEX[name.lower()]]
-    sex = sex_of[codes]
+    return sex_of[codes]
 
+
+def _falls(frame, num, source):
+    """The fall code (fall.FALLS) of every row, with the columns its fall needs."""
     names, codes = _text(frame, "fall", "jackknife")
     fall_of = np.empty(len(names), int)
     for j, name in enumerate(names):
@@ -227,7 +284,12 @@ def to_subjects(frame, params, *, source="input", allowed=()):
         raise InputError(f"drop_height_m is used only by a 'pointmass' fall, and this row's "
                          f"fall is '{fall.FALLS[fall_code[i]]}'", source=source, row=i + 1,
                          column="drop_height_m")
+    return fall_code
 
+
+def _floors(frame, num, source):
+    """(floor name, stiffness N/m, thickness m) of every row: a catalogue
+    floor's from data/floors.csv, a custom floor's from its columns."""
     floors = data.load_floors()
     catalogue = {r.floor: r for r in floors.itertuples()}
     names, codes = _text(frame, "floor", "rigid")
@@ -257,51 +319,15 @@ def to_subjects(frame, params, *, source="input", allowed=()):
         if name != "rigid":
             k_of[j], t_of[j] = catalogue[name].stiffness_N_per_m, catalogue[name].thickness_m
     floor_text = names[codes]
-    rigid = floor_text == "rigid"
     custom = floor_text == "custom"
     k_f = np.where(custom, num["floor_stiffness_N_per_m"][0], k_of[codes])
     t_f = np.where(custom, num["floor_thickness_m"][0], t_of[codes])
+    return floor_text, k_f, t_f
 
-    def value_or(column, default):
-        values, given = num[column]
-        return np.where(given, values, default)
 
-    def masked(column):
-        values, given = num[column]
-        return np.where(given, values, 0.0), given
-
-    bmi = tissue.bmi(num["height_m"][0], num["mass_kg"][0])
-    damping_given = num["tissue_damping_N_s_per_m"][1]
-    if not params.has_damping and not damping_given.all():
-        i = int(np.argmax(~damping_given))
-        raise InputError(
-            f"parameter set '{params.name}' has no tissue damping table: give "
-            "tissue_damping_N_s_per_m (N s/m) for every subject, e.g. 700",
-            source=source, row=i + 1, column="tissue_damping_N_s_per_m")
-
-    subjects = Subjects(
-        sex=sex, height_m=num["height_m"][0], mass_kg=num["mass_kg"][0], fall=fall_code,
-        drop_height_m=value_or("drop_height_m", 0.0),
-        velocity_m_s=masked("velocity_m_s")[0], has_velocity=masked("velocity_m_s")[1],
-        effective_mass_kg=masked("effective_mass_kg")[0],
-        has_effective_mass=masked("effective_mass_kg")[1],
-        tissue_stiffness_N_per_m=masked("tissue_stiffness_N_per_m")[0],
-        has_tissue_stiffness=masked("tissue_stiffness_N_per_m")[1],
-        tissue_thickness_m=masked("tissue_thickness_m")[0],
-        has_tissue_thickness=masked("tissue_thickness_m")[1],
-        tissue_damping_N_s_per_m=masked("tissue_damping_N_s_per_m")[0],
-        has_tissue_damping=damping_given,
-        tissue_stiffness_factor=value_or("tissue_stiffness_factor", 1.0),
-        third_stage_factor=masked("third_stage_factor")[0],
-        has_third_stage_factor=masked("third_stage_factor")[1],
-        floor_rigid=rigid, floor_stiffness_N_per_m=k_f, floor_thickness_m=t_f,
-        floor_density_kg_per_m3=value_or("floor_density_kg_per_m3",
-                                         float(params.floor_density_kg_per_m3)),
-        floor_contact_area_m2=value_or("floor_contact_area_m2",
-                                       float(params.floor_contact_area_m2)),
-        floor_damping_ratio=value_or("floor_damping_ratio", float(params.floor_damping_ratio)),
-    )
-
+def _check_tissue(subjects, bmi, params, source):
+    """A positive soft-tissue thickness (or a given one), and a BMI hipjax accepts."""
+    sex = subjects.sex
     stt = np.asarray(tissue.thickness_m(sex, bmi, params))
     no_tissue = (stt <= 0) & ~subjects.has_tissue_thickness
     if no_tissue.any():
@@ -319,11 +345,6 @@ def to_subjects(frame, params, *, source="input", allowed=()):
         raise InputError(f"BMI {bmi[i]:.1f} kg/m^2 (mass / height^2) is outside the range "
                          f"hipjax accepts, [{BMI_LIMITS[0]:g}, {BMI_LIMITS[1]:g}]",
                          source=source, row=i + 1, column="mass_kg")
-    flags = {}
-    for i in np.flatnonzero((bmi < BMI_RANGE[0]) | (bmi > BMI_RANGE[1])):
-        flags.setdefault(int(i), []).append(
-            f"bmi {bmi[i]:.1f} outside {BMI_RANGE[0]:g}-{BMI_RANGE[1]:g}")
-    return subjects, floor_text, flags
 
 
 # The columns d_peak_d_<name> of predict(gradients=True), one per entry of
