@@ -45,7 +45,7 @@ def run(args):
     sim = problem.simulate(result.z)
     reached = np.asarray(sim.peak_reached)
     t_peak = np.asarray(sim.time_to_peak_s)
-    warnings = _warnings(names, problem, t_peak, ci)
+    warnings = _warnings(names, problem, t_peak, ci, result.z)
     for text in warnings:
         print(f"warning: {text}", file=sys.stderr)
     t = problem.targets
@@ -97,7 +97,7 @@ def _finite(x):
     return x if np.isfinite(x) else None
 
 
-def _warnings(names, problem, t_peak, ci):
+def _warnings(names, problem, t_peak, ci, z):
     out = []
     n_targets = len(problem.targets.peak_N)
     if len(names) >= n_targets:
@@ -109,6 +109,12 @@ def _warnings(names, problem, t_peak, ci):
         out.append(f"case(s) {at_contact}: the fitted peak is the damper's c v at the instant of "
                    "contact (time to peak 0), an artefact of Kelvin-Voigt contact that a fit can "
                    "exploit")
+    finer = [int(i) + 1 for i in problem.unresolved(z)]
+    if finer:
+        out.append(f"case(s) {finer}: at the fitted values the floor's fast mode needs a finer "
+                   "time step than the one planned at the start values, so their fitted peaks "
+                   "are less accurate than predict's; refit from the fitted values "
+                   "(--parameter-set with this file)")
     unbounded = [k for k, (lo, hi) in ci.items() if not (np.isfinite(lo) and np.isfinite(hi))]
     if unbounded:
         out.append(f"unbounded 95 % interval for {unbounded}: the cases do not identify them")

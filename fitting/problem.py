@@ -45,7 +45,7 @@ class _Fixed:
     so every Problem made from one (Problem.with_targets) shares them."""
 
     __slots__ = ("cases", "params", "specs", "names", "loss_kind", "huber_delta",
-                 "subjects", "cfg", "lower", "upper", "z0")
+                 "subjects", "cfg", "lower", "upper", "z0", "groups")
 
     def __init__(self, **fields):
         for name in self.__slots__:
@@ -74,7 +74,10 @@ class Problem:
     functions of a Problem (fitting.optimize) compile once per problem and
     run again for `problem.with_targets(new)`. The simulation runs with the
     smooth spring (hipjax.options.SPRING_FOR_GRADIENTS) at dt (default
-    model.DEFAULT_DT_S), for 1.5 times the model's end time.
+    model.DEFAULT_DT_S), for 1.5 times the model's end time; cases on floors
+    whose fast mode dt does not resolve run at dt / 2**level, as in
+    hipjax.predict (`step_levels`, planned at the start values; `unresolved(z)`
+    names the cases a fitted z would need finer).
     """
 
     __slots__ = ("_fixed", "targets")
@@ -94,14 +97,18 @@ class Problem:
         # Parameters move the peak time: leave room (and check peak_reached).
         base = model.gradient_config(model.config(
             inputs, dt=dt, spring=options.SPRING_FOR_GRADIENTS, spring_law=spring_law))
+        names = tuple(s.name for s in specs)
+        z0 = jnp.array([float(s.to_z(s.initial)) for s in specs])
+        subjects = Subjects(*map(jnp.asarray, subjects))
+        cfg = base._replace(n_steps=int(1.5 * base.n_steps))
+        start = resolve(subjects, _spec.apply(params, list(names),
+                                              [s.from_z(z0[i]) for i, s in enumerate(specs)]))
         fixed = _Fixed(
-            cases=cases, params=params, specs=specs, names=tuple(s.name for s in specs),
-            loss_kind=loss, huber_delta=huber_delta,
-            subjects=Subjects(*map(jnp.asarray, subjects)),
-            cfg=base._replace(n_steps=int(1.5 * base.n_steps)),
+            cases=cases, params=params, specs=specs, names=names,
+            loss_kind=loss, huber_delta=huber_delta, subjects=subjects, cfg=cfg,
             lower=jnp.array([float(s.to_z(s.lower)) for s in specs]),
             upper=jnp.array([float(s.to_z(s.upper)) for s in specs]),
-            z0=jnp.array([float(s.to_z(s.initial)) for s in specs]))
+            z0=z0, groups=_groups(start, cfg))
         object.__setattr__(self, "_fixed", fixed)
         object.__setattr__(self, "targets", _targets(cases, target_column))
 
@@ -150,10 +157,44 @@ class Problem:
     def params_at(self, z):
         return _spec.apply(self.params, list(self.names), self.values(z))
 
+    @property
+    def step_levels(self):
+        """Per case, the level its time step is planned at (it runs at
+        cfg.dt / 2**level): model.step_levels at the start values, so that a
+        light floor's fast mode is resolved as in hipjax.predict."""
+        level = np.zeros(len(self.cases), int)
+        for index, cfg in self._fixed.groups:
+            level[index] = round(np.log2(self.cfg.dt / cfg.dt))
+        return level
+
+    def unresolved(self, z):
+        """Cases whose floor mode needs a finer step at z than planned (their
+        peaks at z are not to the simulator's accuracy: build the Problem
+        with start values nearer z, or a smaller dt)."""
+        inputs = resolve(self.subjects, self.params_at(np.asarray(z)))
+        need, _ = model.step_levels(inputs, self.cfg.dt)
+        return np.flatnonzero(need > self.step_levels)
+
     def simulate(self, z):
-        """Results of every case at z."""
+        """Results of every case at z (traceable): one compiled scan per time
+        step of the plan, the cases back in their order."""
         inputs = resolve(self.subjects, self.params_at(z))
-        return model.kernel(inputs, self.cfg)
+        groups = self._fixed.groups
+        if len(groups) == 1:
+            return model.kernel(inputs, groups[0][1])
+        parts = [(index, model.kernel(jax.tree.map(lambda x, i=index: x[i], inputs), cfg))
+                 for index, cfg in groups]
+        n = len(self.cases)
+
+        def gather(*fields):
+            if fields[0] is None:
+                return None
+            out = jnp.zeros((n,) + fields[0].shape[1:], fields[0].dtype)
+            for (index, _), field in zip(parts, fields):
+                out = out.at[index].set(field)
+            return out
+
+        return type(parts[0][1])(*(gather(*f) for f in zip(*(r for _, r in parts))))
 
     def peaks(self, z):
         return self.simulate(z).peak_force_N
@@ -201,6 +242,18 @@ class Problem:
 @jax.jit
 def _residuals_jvp(problem, z, tangent):
     return jax.jvp(problem.residuals, (z,), (tangent,))[1]
+
+
+def _groups(inputs, cfg):
+    """((index, StepConfig), ...): the cases by the time step model.step_levels
+    plans for them at `inputs` (level 0: cfg itself)."""
+    level, _ = model.step_levels(inputs, cfg.dt)
+    if not level.any():
+        return ((np.arange(level.size), cfg),)
+    return tuple((np.flatnonzero(level == lv),
+                  cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**int(lv),
+                                                   n_steps=cfg.n_steps * 2**int(lv)))
+                 for lv in np.unique(level))
 
 
 def _targets(cases, target_column):

@@ -1,5 +1,7 @@
 """fitting/: recovery of known coefficients, loss gradients, intervals."""
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -256,3 +258,32 @@ def test_problem_is_immutable_and_new_targets_reuse_the_compilation():
     assert float(problem.loss(z)) != pytest.approx(float(value), rel=1e-6)
     with pytest.raises(ValueError, match="shape"):
         problem.with_targets(clean[:2])
+
+
+def test_problem_runs_light_floors_at_the_step_predict_plans():
+    """Cases on 1-2 mm floors, whose fast mode the default step does not
+    resolve (at 5e-5 s their peaks come out 2-4x too high), run at predict's
+    finer steps."""
+    cases = pd.DataFrame({"sex": "F", "height_m": 1.65, "mass_kg": 60.0,
+                          "floor": ["custom", "custom", "rigid"],
+                          "floor_stiffness_N_per_m": [5e4, 2e5, np.nan],
+                          "floor_thickness_m": [0.001, 0.002, np.nan],
+                          "target_peak_N": 3000.0})
+    problem = Problem(cases, "lau2022", ["stiffness_exponent_F"])
+    assert problem.step_levels[0] > 0 and problem.step_levels[1] > 0
+    assert problem.step_levels[2] == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        planned = hipjax.predict(cases.drop(columns="target_peak_N"), spring="smooth")
+    np.testing.assert_array_equal(planned.time_step_s.to_numpy(),
+                                  problem.cfg.dt / 2.0**problem.step_levels)
+    # Same equations at the same steps; they differ only in the scan's unroll
+    # and early exit, i.e. in rounding: 1e-9.
+    np.testing.assert_allclose(np.asarray(problem.peaks(problem.z0)),
+                               planned.peak_force_N.to_numpy(), rtol=1e-9)
+    assert problem.unresolved(problem.z0).size == 0
+    # A stiffer tissue (exponent -1.4 -> -0.5: about 16x at BMI 22) raises the
+    # 2 mm floor's mode frequency beyond its planned step (the 1 mm floor's
+    # step is set by its damping rate, which the stiffness leaves alone).
+    stiff = problem.z0.at[0].set(-0.5)
+    assert list(problem.unresolved(stiff)) == [1]
