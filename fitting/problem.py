@@ -108,7 +108,7 @@ class Problem:
             loss_kind=loss, huber_delta=huber_delta, subjects=subjects, cfg=cfg,
             lower=jnp.array([float(s.to_z(s.lower)) for s in specs]),
             upper=jnp.array([float(s.to_z(s.upper)) for s in specs]),
-            z0=z0, groups=_groups(start, cfg))
+            z0=z0, groups=model.step_groups(start, cfg))
         object.__setattr__(self, "_fixed", fixed)
         object.__setattr__(self, "targets", _targets(cases, target_column))
 
@@ -178,23 +178,7 @@ class Problem:
     def simulate(self, z):
         """Results of every case at z (traceable): one compiled scan per time
         step of the plan, the cases back in their order."""
-        inputs = resolve(self.subjects, self.params_at(z))
-        groups = self._fixed.groups
-        if len(groups) == 1:
-            return model.kernel(inputs, groups[0][1])
-        parts = [(index, model.kernel(jax.tree.map(lambda x, i=index: x[i], inputs), cfg))
-                 for index, cfg in groups]
-        n = len(self.cases)
-
-        def gather(*fields):
-            if fields[0] is None:
-                return None
-            out = jnp.zeros((n,) + fields[0].shape[1:], fields[0].dtype)
-            for (index, _), field in zip(parts, fields):
-                out = out.at[index].set(field)
-            return out
-
-        return type(parts[0][1])(*(gather(*f) for f in zip(*(r for _, r in parts))))
+        return model.kernel_groups(resolve(self.subjects, self.params_at(z)), self._fixed.groups)
 
     def peaks(self, z):
         return self.simulate(z).peak_force_N
@@ -242,18 +226,6 @@ class Problem:
 @jax.jit
 def _residuals_jvp(problem, z, tangent):
     return jax.jvp(problem.residuals, (z,), (tangent,))[1]
-
-
-def _groups(inputs, cfg):
-    """((index, StepConfig), ...): the cases by the time step model.step_levels
-    plans for them at `inputs` (level 0: cfg itself)."""
-    level, _ = model.step_levels(inputs, cfg.dt)
-    if not level.any():
-        return ((np.arange(level.size), cfg),)
-    return tuple((np.flatnonzero(level == lv),
-                  cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**int(lv),
-                                                   n_steps=cfg.n_steps * 2**int(lv)))
-                 for lv in np.unique(level))
 
 
 def _targets(cases, target_column):

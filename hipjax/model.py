@@ -127,6 +127,39 @@ def kernel(inputs: ModelInputs, cfg: StepConfig) -> Results:
     return _batched(inputs, cfg)
 
 
+def step_groups(inputs: ModelInputs, cfg: StepConfig):
+    """((index, StepConfig), ...): the subjects of a batch by the time step
+    step_levels plans for them (level 0 runs at cfg itself), for kernel_groups.
+    One group of everyone when no floor needs a finer step."""
+    level, _ = step_levels(inputs, cfg.dt)
+    if not level.any():
+        return ((np.arange(level.size), cfg),)
+    return tuple((np.flatnonzero(level == lv),
+                  cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**int(lv),
+                                                   n_steps=cfg.n_steps * 2**int(lv)))
+                 for lv in np.unique(level))
+
+
+def kernel_groups(inputs: ModelInputs, groups) -> Results:
+    """kernel for each (index, cfg) of `groups` (step_groups), the results in
+    the order of `inputs`. Traceable, like kernel, which it is for one group."""
+    if len(groups) == 1:
+        return kernel(inputs, groups[0][1])
+    parts = [(index, kernel(jax.tree.map(lambda x, i=index: x[i], inputs), cfg))
+             for index, cfg in groups]
+    n = sum(index.size for index, _ in groups)
+
+    def gather(*fields):
+        if fields[0] is None or isinstance(fields[0], dict):
+            return None
+        out = jnp.zeros((n,) + fields[0].shape[1:], fields[0].dtype)
+        for (index, _), field in zip(parts, fields):
+            out = out.at[index].set(field)
+        return out
+
+    return Results(*(gather(*f) for f in zip(*(r for _, r in parts))))
+
+
 def stack_kernel(inputs: ModelInputs, protector, cfg: StepConfig):
     """The layered stack (hipjax.stack) for every subject of a batch, all at
     cfg, in one compiled call: traceable, for objectives differentiated with

@@ -98,6 +98,25 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     return pd.DataFrame(rows), peaks
 
 
+def _finest_in_bounds(frame, cfg, stiffness_bounds, thickness_bounds, parameter_set):
+    """cfg at the step model.step_levels plans for the lightest floor in the
+    bounds, the thinnest and stiffest (its fast mode is the fastest: rate and
+    frequency both grow with stiffness and fall with thickness), for every
+    subject; so that every floor the design visits is resolved."""
+    corner, *_ = api.prepare(frame.assign(floor="custom",
+                                          floor_stiffness_N_per_m=stiffness_bounds[1],
+                                          floor_thickness_m=thickness_bounds[0]),
+                             parameter_set=parameter_set)
+    level, resolved = model.step_levels(corner, cfg.dt)
+    if not resolved.all():
+        raise ValueError(f"thickness_bounds from {thickness_bounds[0]} m with stiffness_bounds "
+                         f"up to {stiffness_bounds[1]} N/m reach a floor whose fast mode even "
+                         f"a step of dt / 2**{model.MAX_LEVEL} does not resolve: raise the "
+                         "lower thickness bound")
+    lv = int(level.max())
+    return cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**lv, n_steps=cfg.n_steps * 2**lv)
+
+
 def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.01, 0.15),
                  objective="mean", quantile=0.95, max_deflection_fraction=0.5,
                  steps=150, learning_rate=0.05, parameter_set=None, start=None, progress=None):
@@ -111,7 +130,10 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     deflection exceeds that fraction of the thickness (quadratic penalty,
     1e4 N per unit of excess fraction squared, averaged over the cohort).
 
-    Returns a dict: stiffness_N_per_m, thickness_m, objective_N (the
+    Every floor runs at the step predict would plan for the lightest floor in
+    the bounds (finer than dt for floors under about 1 cm).
+
+    Returns a dict: stiffness_N_per_m, thickness_m, time_step_s, objective_N (the
     penalised objective), peak_N (the cohort's mean or quantile peak alone),
     rigid_N, attenuation_pct (of peak_N against the rigid floor),
     max_deflection_fraction (largest floor deflection over thickness in the
@@ -127,6 +149,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     cfg = model.config(inputs, spring=options.SPRING_FOR_GRADIENTS)
     # softer floors take longer
     cfg = model.gradient_config(cfg._replace(n_steps=2 * cfg.n_steps))
+    cfg = _finest_in_bounds(frame, cfg, stiffness_bounds, thickness_bounds, parameter_set)
     s = Subjects(*map(jnp.asarray, subjects))
     lo = jnp.log(jnp.array([stiffness_bounds[0], thickness_bounds[0]]))
     hi = jnp.log(jnp.array([stiffness_bounds[1], thickness_bounds[1]]))
@@ -176,6 +199,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         rigid_in, spring=options.SPRING_FOR_GRADIENTS), progress=False).peak_force_N
     rigid = float(np.mean(rigid_p) if objective == "mean" else np.quantile(rigid_p, quantile))
     return {"stiffness_N_per_m": float(jnp.exp(z[0])), "thickness_m": float(jnp.exp(z[1])),
+            "time_step_s": cfg.dt,
             "objective_N": value, "peak_N": float(peak), "rigid_N": rigid,
             "attenuation_pct": 100 * (1 - float(peak) / rigid),
             "max_deflection_fraction": float(jnp.max(fraction)), "on_bound": on_bound,

@@ -60,10 +60,11 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     modelled = Subjects(*map(jnp.asarray, subjects))
     rows = []
 
-    grad_cfg = model.gradient_config(cfg)
+    # The derivatives at the steps the peaks ran at (light floors finer).
+    groups = model.step_groups(inputs, model.gradient_config(cfg))
 
     def peak_of(s, p):
-        return model.kernel(resolve(s, p), grad_cfg).peak_force_N
+        return model.kernel_groups(resolve(s, p), groups).peak_force_N
 
     jvp = jax.jit(lambda s, p, ts, tp: jax.jvp(peak_of, (s, p), (ts, tp))[1])
     zero_p = jax.tree.map(jnp.zeros_like, params)

@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -74,6 +75,45 @@ def test_floor_design_matches_grid_search():
     assert r["objective_N"] <= grid[i, j] * (1 + 1e-3)
     assert ks[i] / 1.31 <= r["stiffness_N_per_m"] <= ks[i] * 1.31
     assert ts[j] / 1.57 <= r["thickness_m"] <= ts[j] * 1.57
+
+
+def test_derivatives_on_a_thin_floor_run_at_the_peak_s_step():
+    """On a 1 mm floor the peak runs at a finer step than 5e-5 s; so must its
+    derivatives (at 5e-5 s alone d peak / d v came out 52 % low)."""
+    frame = pd.DataFrame({"sex": ["F"], "height_m": [1.65], "mass_kg": [60.0],
+                          "fall": ["given"], "velocity_m_s": [3.0], "effective_mass_kg": [30.0],
+                          "floor": ["custom"], "floor_stiffness_N_per_m": [5e4],
+                          "floor_thickness_m": [0.001]})
+    table = sensitivity.local(frame)
+    d = float(table[table.quantity == "velocity_m_s"].d_peak.iloc[0])
+    h = 1e-4 * 3.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        up, down = (hipjax.predict(frame.assign(velocity_m_s=3.0 + s)).peak_force_N[0]
+                    for s in (h, -h))
+    # Central difference of predict's peaks, h = 1e-4 relative: truncation
+    # ~1e-8, round-off ~1e-15 * 3 kN / 3e-4 m/s ~ 1e-8 relative; 1e-6 covers both
+    # (measured: 1.4e-10).
+    assert d == pytest.approx((up - down) / (2 * h), rel=1e-6)
+
+
+def test_floor_design_on_thin_floors_runs_at_predict_s_step():
+    """With thickness bounds of 1-1.5 mm (light floors whose fast mode the
+    default 5e-5 s does not resolve) the design's peaks are predict's."""
+    c = population.cohort(2, seed=3)  # lau2022's damping table
+    r = population.floor_design(c, stiffness_bounds=(5e4, 2e5), thickness_bounds=(0.001, 0.0015),
+                                steps=3, max_deflection_fraction=None)
+    assert r["time_step_s"] < 5e-5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = hipjax.predict(c.assign(floor="custom",
+                                      floor_stiffness_N_per_m=r["stiffness_N_per_m"],
+                                      floor_thickness_m=r["thickness_m"]), spring="smooth")
+    # Both resolve the floor's mode, predict at its own (possibly coarser)
+    # step: they agree to the simulator's accuracy on resolved rows (1e-3,
+    # tests/test_accuracy_wide.py). At 5e-5 s alone the design's peak came
+    # out 68 % high (7,322 N against predict's 4,349 N).
+    assert r["peak_N"] == pytest.approx(out.peak_force_N.mean(), rel=1e-3)
 
 
 def test_floor_design_gradient_against_central_differences():
