@@ -116,6 +116,14 @@ def test_floor_design_on_thin_floors_runs_at_predict_s_step():
     assert r["peak_N"] == pytest.approx(out.peak_force_N.mean(), rel=1e-3)
 
 
+def test_floor_design_refuses_bounds_no_step_resolves():
+    # 1 micrometre at 1e9 N/m: a floor mode near 2e7 rad/s, 13 halvings of
+    # 5e-5 s, beyond model.MAX_LEVEL (10).
+    with pytest.raises(ValueError, match="thickness_bounds from 1e-06 m"):
+        population.floor_design(population.cohort(2, seed=3), stiffness_bounds=(5e4, 1e9),
+                                thickness_bounds=(1e-6, 0.01), steps=0)
+
+
 def test_floor_design_gradient_against_central_differences():
     """The objective's derivatives with respect to log stiffness and log
     thickness (the latter through the floor's mass and damping) against
