@@ -16,6 +16,7 @@ import platform
 import statistics
 import sys
 import time
+import types
 from pathlib import Path
 
 
@@ -33,6 +34,10 @@ from hipjax.newmark import ModelInputs  # noqa: E402
 
 GRADIENT_10 = model.GRADIENT_FIELDS + ("threshold_1", "threshold_2", "stage2_factor",
                                        "stage3_factor")
+
+
+CONFIGS = [("float64", "exact"), ("float64", "smooth"), ("float32", "exact"),
+           ("float32", "smooth")]
 
 
 def timed(fn, repeats):
@@ -78,15 +83,31 @@ def main(argv=None):
     def chunked(inputs, cfg, devs):
         return model.simulate_batch(inputs, cfg, devices=devs, progress=False)
 
-    # 1. hipjax through predict's path, at several N, float64 and float32.
+    c = types.SimpleNamespace(args=args, say=say, dt=dt, t_end=t_end, n_steps=n_steps,
+                              sizes=sizes, all_dev=all_dev, one_dev=one_dev, chunked=chunked,
+                              configs=CONFIGS)
+    c.hip = _compiled_path(c)
+    _predict_end_to_end(c)
+    _compile_time(c)
+    _against_other_methods(c)
+    _gradients(c)
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        Path(args.out).write_text(text)
+    return 0
+
+
+def _compiled_path(c):
+    """1. hipjax through predict's path, at several N, float64 and float32."""
+    args, say, dt, t_end, n_steps = c.args, c.say, c.dt, c.t_end, c.n_steps
+    all_dev, one_dev, chunked, configs = c.all_dev, c.one_dev, c.chunked, c.configs
+    sizes = c.sizes
     say("## hipjax: predict's compiled path (hipjax.model.simulate_batch)\n")
     say("Chunks of 2,048 (float64) or 4,096 (float32) subjects per device, sharded over the "
         "devices; all five floors mixed in every batch.\n")
     say("| N | devices | dtype | spring | compile+first run (s) | run (s) | subject-steps/s |")
     say("|---|---|---|---|---|---|---|")
     hip = {}
-    configs = [("float64", "exact"), ("float64", "smooth"), ("float32", "exact"),
-               ("float32", "smooth")]
     for n in sizes:
         for dtype, spring in configs:
             if n >= 1_000_000 and spring == "smooth" and dtype == "float32":
@@ -102,7 +123,12 @@ def main(argv=None):
                 say(f"| {n:,} | {len(devs)} | {dtype} | {spring} | {first:.2f} | {run:.4f} | "
                     f"{rate:.3g} |")
 
-    # The public predict, DataFrame in and out (validation and output included).
+    return hip
+
+
+def _predict_end_to_end(c):
+    """The public predict, DataFrame in and out (validation and output included)."""
+    args, say, sizes, all_dev = c.args, c.say, c.sizes, c.all_dev
     say("\n## hipjax.predict end to end (DataFrame in, DataFrame out)\n")
     say("A standing-fall cohort (population.cohort) spread over the five floors, at predict's "
         "defaults: its own end time (the bound below, in steps), early exit once a "
@@ -124,7 +150,11 @@ def main(argv=None):
             say(f"| {n:,} | {len(all_dev)} | {dtype} | {steps} | {first:.2f} | {run:.3f} | "
                 f"{n / run:,.0f} | {n * steps / run:.3g} |")
 
-    # 2. compile time of one chunk, apart from running it.
+
+
+def _compile_time(c):
+    """2. compile time of one chunk, apart from running it."""
+    say, dt, t_end, configs = c.say, c.dt, c.t_end, c.configs
     say("\n## Compile time of predict's kernel (one chunk shape)\n")
     say("| dtype | spring | trace+lower (s) | compile (s) |")
     say("|---|---|---|---|")
@@ -137,7 +167,12 @@ def main(argv=None):
         lowered.compile()
         say(f"| {dtype} | {spring} | {t1 - t0:.2f} | {time.perf_counter() - t1:.2f} |")
 
-    # 3. accuracy of each against the SciPy reference on a few rigid subjects.
+
+
+def _against_other_methods(c):
+    """3. accuracy of each against the SciPy reference on a few rigid subjects."""
+    args, say, dt, t_end, n_steps = c.args, c.say, c.dt, c.t_end, c.n_steps
+    all_dev, one_dev, chunked, hip = c.all_dev, c.one_dev, c.chunked, c.hip
     say("\n## Accuracy and speed against other methods (rigid floor subjects)\n")
     n_acc = 3 if args.quick else 8
     sub = cohort(n_acc, seed=1, rigid_only=True)
@@ -204,7 +239,12 @@ def main(argv=None):
             row(f"diffrax {solver} rtol {tol:g}, vmapped over {len(xs[0])} subjects "
                 f"(compile {first - run:.1f} s)", run / len(xs[0]), f"{err:.1e}")
 
-    # 4. gradients relative to one forward pass, same path and devices.
+
+
+def _gradients(c):
+    """4. gradients relative to one forward pass, same path and devices."""
+    args, say, dt, t_end, n_steps = c.args, c.say, c.dt, c.t_end, c.n_steps
+    all_dev, chunked = c.all_dev, c.chunked
     say("\n## Gradients of the peak per subject (same chunks and devices as the forward "
         "pass)\n")
     n_g = 100 if args.quick else 10_000
@@ -236,10 +276,6 @@ def main(argv=None):
                    for k in (n_steps, 2 * n_steps)]
             say(f"| {mode} mode | {len(fields)} | {t_g:.3f} | {t_g / t_fwd:.1f} | "
                 f"{mem[0]:.1f} | {mem[1]:.1f} |")
-    text = "\n".join(lines) + "\n"
-    if args.out:
-        Path(args.out).write_text(text)
-    return 0
 
 
 def _cpu_model():
