@@ -1,24 +1,9 @@
-import atexit
 import os
-import shutil
 import sys
-import tempfile
 
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-
-# One persistent compilation cache for the whole run, in a fresh temporary
-# folder: the command-line tests, the notebooks and the other test worker
-# start new processes that compile the same programs; from the cache they load
-# the same executables instead (results unchanged: a cached executable is the
-# compiled one). Set before JAX is imported so that subprocesses inherit it.
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    _cache = tempfile.mkdtemp(prefix="hipjax-test-jax-cache-")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
-    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 
 import hipjax  # noqa: E402,F401  (switches on float64 before any test builds arrays)
 
