@@ -128,7 +128,7 @@ class Problem:
         cfg = model.config(self.inputs, spring="exact", protector=pp)
         res = model.simulate_batch(self.inputs, cfg, protector=pp, progress=False)
         lv = int(round(np.log2(cfg.dt / res.time_step_s.min())))
-        return cfg._replace(dt=cfg.dt / 2**lv, n_steps=cfg.n_steps * 2**lv)
+        return model.at_level(cfg, lv)
 
     def attenuation(self, z, cfg):
         """(3, n_velocities) attenuation in percent."""

@@ -127,6 +127,14 @@ def kernel(inputs: ModelInputs, cfg: StepConfig) -> Results:
     return _batched(inputs, cfg)
 
 
+def at_level(cfg: StepConfig, level) -> StepConfig:
+    """cfg at step level `level`: dt / 2**level, with 2**level times the steps
+    (the same end time); cfg itself at level 0."""
+    level = int(level)
+    return cfg if level == 0 else cfg._replace(dt=cfg.dt / 2**level,
+                                               n_steps=cfg.n_steps * 2**level)
+
+
 def step_groups(inputs: ModelInputs, cfg: StepConfig):
     """((index, StepConfig), ...): the subjects of a batch by the time step
     step_levels plans for them (level 0 runs at cfg itself), for kernel_groups.
@@ -134,10 +142,7 @@ def step_groups(inputs: ModelInputs, cfg: StepConfig):
     level, _ = step_levels(inputs, cfg.dt)
     if not level.any():
         return ((np.arange(level.size), cfg),)
-    return tuple((np.flatnonzero(level == lv),
-                  cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**int(lv),
-                                                   n_steps=cfg.n_steps * 2**int(lv)))
-                 for lv in np.unique(level))
+    return tuple((np.flatnonzero(level == lv), at_level(cfg, lv)) for lv in np.unique(level))
 
 
 def kernel_groups(inputs: ModelInputs, groups) -> Results:
@@ -266,8 +271,7 @@ def plan(inputs: ModelInputs, cfg: StepConfig, *, for_gradients=False,
     groups = []
     for lv in np.unique(level):
         at = order[level[order] == lv]
-        lv_cfg = cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**int(lv),
-                                                  n_steps=cfg.n_steps * 2**int(lv))
+        lv_cfg = at_level(cfg, lv)
         pad_cfg = lv_cfg._replace(layered=True, early_exit=False, rigid_floor=False,
                                   unroll=1)
         groups.append(Group(at[layered[at]], gradient_config(pad_cfg) if for_gradients

@@ -113,8 +113,7 @@ def _finest_in_bounds(frame, cfg, stiffness_bounds, thickness_bounds, parameter_
                          f"up to {stiffness_bounds[1]} N/m reach a floor whose fast mode even "
                          f"a step of dt / 2**{model.MAX_LEVEL} does not resolve: raise the "
                          "lower thickness bound")
-    lv = int(level.max())
-    return cfg if lv == 0 else cfg._replace(dt=cfg.dt / 2**lv, n_steps=cfg.n_steps * 2**lv)
+    return model.at_level(cfg, level.max())
 
 
 def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.01, 0.15),
