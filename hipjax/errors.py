@@ -13,4 +13,5 @@ class InputError(ValueError):
         if column is not None:
             where.append(f"column '{column}'")
         self.source, self.row, self.column = source, row, column
+        self.detail = message  # the message without where
         super().__init__(f"{', '.join(where)}: {message}" if where else message)

@@ -146,6 +146,10 @@ def to_protectors(frame, *, source="input", default="none"):
     column or an empty cell."""
     names, codes = _text(frame, "protector", default)
     known = protector.catalogue()
+    # names without regard to case, as floor names
+    canonical = {k.lower(): k for k in known} | {protector.NONE: protector.NONE,
+                                                 "custom": "custom"}
+    names = np.array([canonical.get(str(n).lower(), n) for n in names], dtype=object)
     num = {c: _numbers(frame, c, source) for c in PAD_COLUMNS}
     text = names[codes]
     custom = text == "custom"

@@ -1,13 +1,21 @@
 """Reading inputs and writing outputs safely."""
 
+import contextlib
 import csv
 import os
+import signal
+import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import pandas as pd
 
 from hipjax.errors import InputError
+
+# A cell longer than this is refused (csv's own default limit is 131,072
+# characters, beyond which it raises without naming the file).
+MAX_CELL_CHARACTERS = 10_000
 
 
 def read_table(path):
@@ -15,11 +23,15 @@ def read_table(path):
 
     Only an empty cell is missing: text such as `nan` or `NA` stays text (and
     a number column refuses it). A row with fewer or more fields than the
-    header is refused, naming its line.
+    header, a repeated column name and a cell longer than
+    MAX_CELL_CHARACTERS are refused, naming the line or the column.
     """
     path = Path(path)
     if not path.exists():
         raise InputError("file not found", source=path)
+    if path.is_dir():
+        raise InputError("is a folder, not a CSV file", source=path)
+    _check_records(path)
     try:
         frame = pd.read_csv(path, skipinitialspace=True, keep_default_na=False,
                             na_values=[""])
@@ -27,50 +39,102 @@ def read_table(path):
         raise InputError("the file is empty", source=path) from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
         raise InputError(f"malformed CSV: {err}", source=path) from None
-    _check_field_counts(path)
     return frame
 
 
-def _check_field_counts(path):
-    """pandas fills a short row with empty cells without a word: count."""
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, [])
-        for record in reader:
-            if record and len(record) != len(header):
-                raise InputError(f"line {reader.line_num} has {len(record)} field(s), the "
-                                 f"header {len(header)}", source=path)
+def _check_records(path):
+    """What pandas would let through without a word: a short or long row (it
+    pads or fails), a repeated header (it renames the second `x.1`), a huge
+    cell; and what csv would refuse with a traceback."""
+    limit = csv.field_size_limit()
+    try:
+        csv.field_size_limit(max(limit, 10 * MAX_CELL_CHARACTERS))
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh, skipinitialspace=True)
+            header = next(reader, [])
+            names = [h.strip() for h in header]
+            repeated = sorted({h for h in names if names.count(h) > 1})
+            if repeated:
+                raise InputError(f"column(s) {repeated} appear more than once in the header",
+                                 source=path)
+            for record in reader:
+                if record and len(record) != len(header):
+                    raise InputError(f"line {reader.line_num} has {len(record)} field(s), the "
+                                     f"header {len(header)}", source=path)
+                for j, cell in enumerate(record):
+                    if len(cell) > MAX_CELL_CHARACTERS:
+                        raise InputError(f"line {reader.line_num} has a cell of {len(cell):,} "
+                                         f"characters (at most {MAX_CELL_CHARACTERS:,})",
+                                         source=path, column=names[j] if j < len(names)
+                                         else None)
+    except UnicodeDecodeError:
+        raise InputError("is not UTF-8 text (a CSV file is expected)", source=path) from None
+    except csv.Error as err:
+        raise InputError(f"malformed CSV: {err}", source=path) from None
+    finally:
+        csv.field_size_limit(limit)
 
 
 def check_writable(path):
-    """InputError now, before any work, if `path` cannot be written."""
+    """InputError now, before any work, if `path` cannot be written. Nothing
+    is created: a refused run leaves no folders behind."""
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        os.unlink(tmp)
-    except OSError as err:
-        raise InputError(f"cannot write the output here ({err.strerror})", source=path) \
-            from None
     if path.is_dir():
         raise InputError("is a folder, not a file", source=path)
+    folder = path.parent
+    while not folder.exists():
+        if folder == folder.parent:
+            break
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(f"cannot write the output here ({folder} is not a folder)",
+                         source=path)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write the output here ({folder} is not writable)",
+                         source=path)
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def _terminated_as_exit():
+    """SIGTERM raises SystemExit while a file is written, so that its
+    temporary is removed (main thread only; elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def write_atomic(path, write):
     """Write via a temporary file in the same folder, then rename: a failure
-    never leaves a half-written output."""
+    (or a SIGTERM) never leaves a half-written output, nor the temporary.
+    The file gets the permissions the user's umask gives a new file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with _terminated_as_exit():
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            write(tmp)
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
 
 
 def write_csv(frame, path):
@@ -82,3 +146,17 @@ def write_text(text, path):
         with open(tmp, "w") as fh:
             fh.write(text)
     write_atomic(path, write)
+
+
+def announce(path, what=None):
+    """One line on stderr for every file a command writes."""
+    print(f"wrote {what + ' to ' if what else ''}{path}", file=sys.stderr)
+
+
+def same_file(a, b):
+    """Whether two paths name the same file (an output must not overwrite an
+    input)."""
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:
+        return False

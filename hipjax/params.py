@@ -149,21 +149,56 @@ def with_values(params, names, values):
     return params.replace(**changes)
 
 
+# The physical range of each named parameter a fit result may set (a value
+# outside is refused, naming the file and the key): wide around what a body
+# can be, narrow enough that the model computes it (docs/limits.md).
+RANGES = {"stiffness_coefficient": (1e-3, 1e6), "stiffness_exponent": (-5.0, 5.0),
+          "thickness_slope": (-50.0, 50.0), "thickness_intercept": (-500.0, 500.0),
+          "damping": (0.0, 1e5), "threshold_1": (1e-3, 1.0), "threshold_2": (1e-3, 1.0),
+          "stage2_factor": (1.0, 20.0), "stage3_factor": (1.0, 20.0),
+          "densification_onset": (0.01, 0.99), "densification_factor": (0.0, 1e3),
+          "power_exponent": (1.0, 5.0), "jackknife_velocity_coefficient": (0.01, 10.0),
+          "jackknife_mass_fraction": (0.01, 1.0), "pointmass_mass_fraction": (0.01, 1.0),
+          "video_fall_velocity_m_s": (0.01, 10.0)}
+
+
+def _range_of(name):
+    for prefix, bounds in RANGES.items():
+        if name == prefix or name.startswith(prefix + "_"):
+            return bounds
+    return None
+
+
 def from_fit(path):
     """The parameter set a `hipjax fit` JSON file describes: its base set with
-    the fitted values, named after the file."""
+    the fitted values, named after the file. Every value is checked: a
+    number, finite, in its RANGES; the file and key named otherwise."""
     import json
+    import math
     from pathlib import Path
 
     path = Path(path)
+    if path.is_dir():
+        raise InputError("is a folder, not a fit result", source=path)
     try:
         report = json.loads(path.read_text())
         base, values = report["parameter_set_base"], report["parameters"]
+        if not isinstance(base, str) or not isinstance(values, dict):
+            raise TypeError("parameter_set_base must be a name, parameters a mapping")
     except FileNotFoundError:
         raise InputError("file not found", source=path) from None
-    except (ValueError, KeyError, TypeError) as err:
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
         raise InputError(f"not a hipjax fit result ({err}); write one with `hipjax fit "
                          "--output FILE.json`", source=path) from None
+    for key, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not math.isfinite(value):
+            raise InputError(f"parameters.{key} = {value!r} must be a finite number",
+                             source=path)
+        bounds = _range_of(key)
+        if bounds is not None and not bounds[0] <= value <= bounds[1]:
+            raise InputError(f"parameters.{key} = {value:g} is outside its physical range "
+                             f"[{bounds[0]:g}, {bounds[1]:g}]", source=path)
     params = load(base)
     try:
         params = with_values(params, list(values), [jnp.asarray(float(v))

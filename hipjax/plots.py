@@ -5,20 +5,20 @@ import numpy as np
 
 
 def force_time(curves, *, title="Hip force in a sideways fall"):
-    """curves: list of (label, time_s, force_N). The peak of each is marked."""
+    """curves: list of (label, time_s, force_N). The peak of each is marked,
+    and its value and time are in the legend (labels beside close peaks would
+    overlap)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for label, t, f in curves:
         t, f = np.asarray(t), np.asarray(f)
-        (line,) = ax.plot(1e3 * t, f, label=label)
         i = int(np.argmax(f))
+        (line,) = ax.plot(1e3 * t, f, label=f"{label}: {f[i]:.0f} N at {1e3 * t[i]:.1f} ms")
         ax.plot(1e3 * t[i], f[i], "o", color=line.get_color())
-        ax.annotate(f"{f[i]:.0f} N at {1e3 * t[i]:.1f} ms", (1e3 * t[i], f[i]),
-                    textcoords="offset points", xytext=(6, 6), fontsize=8)
     ax.set_xlabel("time from first contact (ms)")
     ax.set_ylabel("hip force (N)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -106,8 +106,9 @@ def design_map(result, *, title="Protector design: expected fracture probability
     cs = ax.contourf(k, t_mm, g["objective"], levels=14, cmap="viridis")
     fig.colorbar(cs, ax=ax, label="expected fracture probability")
     best = result["grid_best"]
-    ax.plot(1e-3 * best["stiffness_N_per_m"], 1e3 * best["thickness_m"], "s", color="white",
-            mec="black", label="grid best", clip_on=False, zorder=3)
+    # A hollow square larger than the star, so that both show where they coincide.
+    ax.plot(1e-3 * best["stiffness_N_per_m"], 1e3 * best["thickness_m"], "s", mfc="none",
+            mec="white", mew=2, ms=16, label="grid best", clip_on=False, zorder=5)
     ax.plot(1e-3 * result["stiffness_N_per_m"], 1e3 * result["thickness_m"], "*", color="red",
             ms=12, label="gradient optimum", clip_on=False, zorder=4)
     ax.set_xscale("log")
@@ -120,9 +121,32 @@ def design_map(result, *, title="Protector design: expected fracture probability
     return fig
 
 
+# The picture formats a --plot may name (matplotlib's, by the file's suffix).
+FORMATS = ("png", "pdf", "svg", "jpg", "jpeg")
+
+
+def check_format(path):
+    """InputError before any work if `path` names no picture format."""
+    from pathlib import Path
+
+    from hipjax.errors import InputError
+
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in FORMATS:
+        raise InputError(f"a plot is written as one of {list(FORMATS)} (by the file's "
+                         f"suffix), not '{suffix or 'no suffix'}'", source=path)
+    return suffix
+
+
 def save(fig, path):
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    """Write the figure atomically (never half a file) with the user's umask."""
+    from hipjax import io
+
+    kind = check_format(path)
+    try:
+        io.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120, format=kind))
+    finally:
+        plt.close(fig)
 
 
 def tornado(quantities, elasticities, *, title="Elasticity of the peak force"):

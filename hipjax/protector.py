@@ -134,7 +134,10 @@ def rows(n, **fields) -> ProtectorInputs:
 def from_names(names, path=None) -> ProtectorInputs:
     """ProtectorInputs of catalogue names, one per row ('none' or '': no protector)."""
     known = catalogue(path)
-    names = [str(x).strip() for x in names]
+    canonical = {k.lower(): k for k in known}
+    # names are matched without regard to case, as floor names are
+    names = [canonical.get(str(x).strip().lower(), str(x).strip()) for x in names]
+    names = [NONE if x.lower() == NONE else x for x in names]
     unknown = sorted({x for x in names if x not in known and x not in ("", NONE)})
     if unknown:
         raise ValueError(f"unknown protector(s) {unknown}; protectors are "

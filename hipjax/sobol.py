@@ -16,6 +16,40 @@ from hipjax import options
 DISTRIBUTIONS = ("uniform", "normal", "lognormal")
 
 
+def check(distributions, ranges=None):
+    """ValueError naming the input unless every distribution is one of
+    DISTRIBUTIONS with finite parameters (uniform low < high; normal and
+    lognormal sd > 0, lognormal median > 0) and, given the valid `ranges`
+    {name: (lo, hi, lo_open)} of the inputs, over an input with a range and
+    inside it (normal: mean +- 5 sd; lognormal: median exp(+-5 sd))."""
+    if not distributions:
+        raise ValueError("give at least one input to vary")
+    for name, (kind, a, b) in distributions.items():
+        if kind not in DISTRIBUTIONS:
+            raise ValueError(f"{name}: distribution '{kind}' must be one of "
+                             f"{list(DISTRIBUTIONS)}")
+        if not (np.isfinite(a) and np.isfinite(b)):
+            raise ValueError(f"{name}: the distribution's numbers must be finite")
+        if kind == "uniform" and not a < b:
+            raise ValueError(f"{name}: uniform needs low < high (got {a:g}, {b:g})")
+        if kind in ("normal", "lognormal") and not b > 0:
+            raise ValueError(f"{name}: {kind} needs sd > 0 (got {b:g})")
+        if kind == "lognormal" and not a > 0:
+            raise ValueError(f"{name}: lognormal needs a median > 0 (got {a:g})")
+        if ranges is None:
+            continue
+        if name not in ranges:
+            raise ValueError(f"'{name}' is not a numeric input that can vary; inputs are "
+                             f"{sorted(ranges)}")
+        lo, hi, lo_open = ranges[name]
+        span = {"uniform": (a, b), "normal": (a - 5 * b, a + 5 * b),
+                "lognormal": (a * np.exp(-5 * b), a * np.exp(5 * b))}[kind]
+        if (span[0] <= lo if lo_open else span[0] < lo) or span[1] > hi:
+            raise ValueError(f"{name}: {kind}({a:g}, {b:g}) reaches {span[0]:.3g}-{span[1]:.3g}, "
+                             f"outside the input's valid range {'(' if lo_open else '['}{lo:g}, "
+                             f"{hi:g}]")
+
+
 def sample(distributions, n, rng):
     """(n, d) samples; distributions: {name: (kind, a, b)}: uniform(a=low, b=high),
     normal(a=mean, b=sd), lognormal(a=median, b=sd of log)."""
@@ -48,6 +82,11 @@ def indices(f, distributions, n, *, seed=0, bootstrap=200):
     y = np.asarray(f(np.vstack(blocks)), float)
     fa, fb = y[:n], y[n:2 * n]
     fab = y[2 * n:].reshape(d, n)
+    if not np.all(np.isfinite(y)):
+        raise ValueError("some model evaluations are not finite")
+    if np.ptp(np.concatenate([fa, fb])) == 0:
+        raise ValueError("the output does not vary over these distributions: no index is "
+                         "defined (widen a range, or vary an input the output depends on)")
     s1, st = estimate(fa, fb, fab)
     boots = [estimate(*_rows(fa, fb, fab, rng.integers(0, n, n))) for _ in range(bootstrap)]
     b1 = np.array([x[0] for x in boots])
@@ -89,7 +128,10 @@ def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200,
     """Sobol indices of hipjax's peak force. base: dict of fixed predict
     columns (sex, floor, fall, ...); distributions over predict input columns;
     spring_law, contact: as predict's (default: the parameter set's own)."""
-    from hipjax import api
+    from hipjax import api, frame as _frame
+
+    ranges = {k: v for k, v in _frame.RANGES.items() if not k.startswith("protector_")}
+    check(distributions, ranges)
 
     def f(x):
         frame = pd.DataFrame(x, columns=list(distributions))

@@ -84,20 +84,22 @@ def test_study_commands(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "velocity_m_s" in r.stdout and (tmp_path / "tornado.png").stat().st_size > 10_000
     r = run("sobol", "--vary", "velocity_m_s=uniform:2,4", "--vary",
-            "effective_mass_kg=uniform:20,40", "--n", "64", "--plot", str(tmp_path / "s.png"))
+            "effective_mass_kg=uniform:20,40", "--base-samples", "64", "--plot",
+            str(tmp_path / "s.png"))
     assert r.returncode == 0, r.stderr
     assert "velocity_m_s" in r.stdout
     r = run("sobol", "--vary", "velocity_m_s=uniform2,4")
     assert r.returncode == 2 and "NAME=KIND:A,B" in r.stderr
-    r = run("population", "--n", "300", "--floor", "rigid", "--floor", "soft",
-            "--threshold-n", "3000", "--plot", str(tmp_path / "v.png"))
+    r = run("population", "--subjects", "300", "--floor", "rigid", "--floor", "soft",
+            "--threshold-N", "3000", "--plot", str(tmp_path / "v.png"))
     assert r.returncode == 0, r.stderr
     assert "fraction_above_3000_N" in r.stdout
 
 
 def test_two_process_population_equals_one_process(tmp_path):
     """The multi-host path, with two local processes (gloo collectives)."""
-    args = ["population", "--n", "500", "--floor", "rigid", "--floor", "soft", "--devices", "1",
+    args = ["population", "--subjects", "500", "--floor", "rigid", "--floor", "soft",
+            "--devices", "1",
             "--seed", "3"]
     one = run(*args, "--output", str(tmp_path / "one.csv"))
     assert one.returncode == 0, one.stderr
@@ -180,7 +182,7 @@ def test_cli_convention_across_subcommands(tmp_path):
     design from a cohort CSV with --output and --plot, fit and predict plots."""
     sob = tmp_path / "sobol.csv"
     r = run("sobol", "--vary", "height_m=uniform:1.5,1.9", "--vary", "mass_kg=uniform:50,90",
-            "--n", "16", "--output", str(sob))
+            "--base-samples", "16", "--output", str(sob))
     assert r.returncode == 0, r.stderr
     assert set(pd.read_csv(sob).input) == {"height_m", "mass_kg"}
     cohort = tmp_path / "cohort.csv"
@@ -192,7 +194,7 @@ def test_cli_convention_across_subcommands(tmp_path):
             "--max-thickness-m", "0.05")
     assert r.returncode == 0, r.stderr
     design = json.loads(out.read_text())
-    for key in ("peak_N", "objective_N", "max_deflection_fraction", "on_bound", "converged"):
+    for key in ("peak_N", "feasible", "max_deflection_fraction", "on_bound", "converged"):
         assert key in design
     assert design["thickness_m"] <= 0.05 * (1 + 1e-9)
     assert png.stat().st_size > 1000
@@ -216,8 +218,8 @@ def test_rig_and_protector_commands(tmp_path, capsys):
         assert "(default:" in helps[command] and "examples:" in helps[command]
     assert "3.4 m/s" in helps["rig"] and "39-55 kN/m" in helps["rig"]
     out, png = tmp_path / "rig.csv", tmp_path / "rig.png"
-    r = run("rig", "--protector", "Safehip Soft", "--thickness-mm", "15", "--stiffness-N-per-m",
-            "3e5", "--output", str(out), "--plot", str(png))
+    r = run("rig", "--protector", "safehip soft", "--pad-thickness-m", "0.015",
+            "--pad-stiffness-N-per-m", "3e5", "--output", str(out), "--plot", str(png))
     assert r.returncode == 0, r.stderr
     table = pd.read_csv(out)
     assert list(table.protector) == ["Safehip Soft", "custom"]
@@ -230,10 +232,11 @@ def test_rig_and_protector_commands(tmp_path, capsys):
     assert (table.attenuation_percent > 0).all() and png.stat().st_size > 1000
     assert cli.main(["rig", "--protector", "Safehip Sofft"]) == 2
     assert "Hipsaver" in capsys.readouterr().err
-    assert cli.main(["rig", "--thickness-mm", "15"]) == 2
-    assert "--stiffness-N-per-m" in capsys.readouterr().err
+    assert cli.main(["rig", "--pad-thickness-m", "0.015"]) == 2
+    assert "--pad-stiffness-N-per-m" in capsys.readouterr().err
     risk_png = tmp_path / "risk.png"
-    r = run("population", "--n", "40", "--floor", "rigid", "--protector", "none", "--protector",
+    r = run("population", "--subjects", "40", "--floor", "rigid", "--protector", "none",
+            "--protector",
             "Hipsaver", "--risk-plot", str(risk_png))
     assert r.returncode == 0, r.stderr
     assert "expected_fracture_probability" in r.stdout and "Hipsaver" in r.stdout

@@ -1,0 +1,109 @@
+"""`hipjax population`: a virtual cohort's peak forces and fracture risk per
+floor and protector."""
+
+import os
+
+from hipjax.commands import _common as c
+
+HELP = "peak-force distribution and fracture risk of a virtual cohort"
+
+
+def add(sub, sets):
+    p = c.make_parser(sub, "population", HELP,
+                      "hipjax population --subjects 100000 --floor all --threshold-N 4000 "
+                      "--plot violins.png",
+                      "hipjax population --subjects 10000 --floor rigid --floor soft "
+                      "--output summary.csv",
+                      "hipjax population --subjects 2000 --floor rigid --floor soft --protector "
+                      "none --protector 'Safehip Soft' --risk-plot risk.png",
+                      "hipjax population --input cohort.csv --floor rigid --pad-thickness-m 0.015 "
+                      "--pad-stiffness-N-per-m 4e5")
+    p.add_argument("--input", help="CSV cohort (predict's columns; its floor and protector "
+                   "columns are replaced by --floor and --protector); default: the default "
+                   "cohort")
+    c.add_subjects(p, 100_000)
+    p.add_argument("--floor", action="append", default=None, type=str.lower,
+                   help="a floor name, repeatable, or 'all' (all if not given)")
+    p.add_argument("--male-fraction", type=c.number(0.0, 1.0), default=0.5,
+                   help="share of men in the default cohort")
+    p.add_argument("--fall", default="jackknife", choices=["jackknife", "pointmass", "video"],
+                   type=str.lower, help="fall model of every subject of the default cohort")
+    p.add_argument("--drop-height-m", type=c.number(0.0, 2.0, lo_open=True), default=0.05,
+                   help="drop height of a pointmass fall (m)")
+    p.add_argument("--threshold-N", dest="threshold_n", type=c.number(0.0, 1e6, lo_open=True),
+                   default=None, help="report the fraction of peaks above this force (N)")
+    p.add_argument("--parameter-set", default=None, help=sets)
+    p.add_argument("--chunk-size", type=c.number(1, 1_000_000, integer=True), default=None,
+                   help="subjects per device per call (sized to the cache if not given)")
+    p.add_argument("--devices", type=c.number(1, 256, integer=True), default=None,
+                   help="CPU devices (one per core if not given)")
+    p.add_argument("--seed", type=c.number(0, None, integer=True), default=0,
+                   help="random seed of the default cohort")
+    p.add_argument("--output", help="CSV of the per-floor summary")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--protector", action="append", default=None,
+                   help="'none' or a protector of data/protector_models.csv, repeatable "
+                        "(none if not given); every floor is run with each")
+    c.add_pad_flags(p, "a custom protector run beside the others")
+    p.add_argument("--plot", help="PNG violin plot of the peaks per floor (and protector)")
+    p.add_argument("--risk-plot", help="PNG of the fracture probability against BMI, by floor "
+                   "and protector")
+    p.add_argument("--coordinator", default="127.0.0.1:47701",
+                   help="multi-host: address of process 0 (host:port)")
+    p.add_argument("--num-processes", type=c.number(1, 1024, integer=True), default=1,
+                   help="multi-host: process count")
+    p.add_argument("--process-id", type=c.number(0, 1023, integer=True), default=0,
+                   help="multi-host: this process")
+    c.add_law_flags(p)
+    p.set_defaults(func=run, before_jax=before_jax)
+
+
+def before_jax(args):
+    """Devices are asked for before JAX starts."""
+    from hipjax import devices
+
+    devices.use_all_cores(args.devices or os.cpu_count())
+    if args.process_id >= args.num_processes:
+        from hipjax.errors import InputError
+
+        raise InputError(f"--process-id {args.process_id} must be below --num-processes "
+                         f"{args.num_processes}")
+    if args.num_processes > 1:
+        devices.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+
+
+def run(args):
+    import jax
+
+    from hipjax import plots, population
+
+    floors = None if args.floor in (None, ["all"]) else args.floor
+    frame = c.cohort_input(args, ("floor", "protector"))
+    if frame is None:
+        frame = population.cohort(args.subjects, male_fraction=args.male_fraction,
+                                  seed=args.seed, fall=args.fall)
+        if args.fall == "pointmass":
+            frame["drop_height_m"] = args.drop_height_m
+    protectors = list(args.protector or ([] if c.custom_pad(args) else ["none"]))
+    pad = c.custom_pad(args)
+    if pad:
+        protectors.append(("custom", pad))
+    with c.printed_warnings():
+        summary, peaks = population.peaks_by_floor(frame, floors, protectors=protectors,
+                                                   threshold_N=args.threshold_n,
+                                                   chunk_size=args.chunk_size, progress=True,
+                                                   parameter_set=args.parameter_set,
+                                                   **c.law_options(args))
+    if jax.process_index() != 0:
+        return 0
+    c.print_table(summary, args, summary.to_string(
+        index=False, float_format=lambda v: f"{v:.3f}" if v < 1 else f"{v:.0f}"))
+    if args.output:
+        c.write_csv(summary, args.output)
+    if args.plot:
+        named = {k if isinstance(k, str) else (k[0] if k[1] == "none" else f"{k[0]}, {k[1]}"): v
+                 for k, v in peaks.items()}
+        c.save_plot(plots.violins(named, threshold_N=args.threshold_n), args.plot)
+    if args.risk_plot:
+        c.save_plot(plots.risk_by_bmi(population.risk_frame(frame, peaks)), args.risk_plot)
+    return 0

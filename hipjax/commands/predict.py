@@ -1,0 +1,185 @@
+"""`hipjax predict`: the peak force of one subject (flags) or a CSV batch."""
+
+import sys
+
+import pandas as pd
+
+from hipjax.commands import _common as c
+from hipjax.errors import InputError
+
+HELP = "peak hip force of one subject (flags) or a CSV batch"
+
+
+def _subject_flags():
+    """(column, type, help) of the one-subject flags, their ranges the
+    validator's (hipjax.frame.RANGES), so that argparse refuses what predict
+    would."""
+    from hipjax import frame
+
+    def num(column):
+        lo, hi, open_lo = frame.RANGES[column]
+        return c.number(lo, hi, lo_open=open_lo)
+
+    return [
+        ("sex", str, "M or F"),
+        ("height_m", num("height_m"), "body height (m)"),
+        ("mass_kg", num("mass_kg"), "body mass (kg)"),
+        ("fall", str.lower, "jackknife (default), pointmass, given or video (a real fall of an "
+                            "older adult, at the set's video_fall_velocity_m_s)"),
+        ("drop_height_m", num("drop_height_m"), "drop height of a pointmass fall (m)"),
+        ("velocity_m_s", num("velocity_m_s"), "impact velocity (m/s), overrides the fall model"),
+        ("effective_mass_kg", num("effective_mass_kg"),
+         "effective mass (kg), overrides the fall model"),
+        ("floor", str.lower, "rigid (default), firm, semifirm, semisoft, soft or custom"),
+        ("floor_stiffness_N_per_m", num("floor_stiffness_N_per_m"),
+         "custom floor stiffness (N/m)"),
+        ("floor_thickness_m", num("floor_thickness_m"), "custom floor thickness (m)"),
+        ("floor_damping_ratio", num("floor_damping_ratio"),
+         "floor damping ratio (0.1 if not given)"),
+        ("tissue_stiffness_N_per_m", num("tissue_stiffness_N_per_m"),
+         "tissue stiffness override (N/m)"),
+        ("tissue_thickness_m", num("tissue_thickness_m"), "tissue thickness override (m)"),
+        ("tissue_damping_N_s_per_m", num("tissue_damping_N_s_per_m"),
+         "tissue damping override (N s/m)"),
+        ("tissue_stiffness_factor", num("tissue_stiffness_factor"),
+         "tissue stiffness factor (gelatine: 2)"),
+        ("third_stage_factor", num("third_stage_factor"),
+         "third-stage tangent factor (2.74 or 3.36)"),
+        ("protector", str, "none (default) or a protector of data/protector_models.csv"),
+    ]
+
+
+SUMMARY = [("peak_force_N", "peak hip force", "N", 1.0, "{:.1f}"),
+           ("time_to_peak_s", "time to peak", "ms", 1e3, "{:.2f}"),
+           ("max_compression_m", "max compression", "mm", 1e3, "{:.2f}"),
+           ("effective_mass_kg", "effective mass", "kg", 1.0, "{:.2f}"),
+           ("velocity_m_s", "impact velocity", "m/s", 1.0, "{:.3f}"),
+           ("tissue_stiffness_N_per_m", "tissue stiffness", "kN/m", 1e-3, "{:.2f}"),
+           ("tissue_thickness_m", "tissue thickness", "mm", 1e3, "{:.2f}"),
+           ("tissue_damping_N_s_per_m", "tissue damping", "N s/m", 1.0, "{:.1f}"),
+           ("factor_of_risk", "factor of risk", "", 1.0, "{:.2f}"),
+           ("fracture_probability", "fracture prob.", "", 1.0, "{:.3f}")]
+MAX_ROW_WARNINGS = 10  # per-row warnings printed; the output's column has them all
+
+
+def add(sub, sets):
+    p = c.make_parser(sub, "predict", HELP,
+                      "hipjax predict --sex F --height-m 1.70 --mass-kg 59.6 --fall pointmass "
+                      "--drop-height-m 0.05 --floor soft",
+                      "hipjax predict --input subjects.csv --output results.csv --gradients")
+    for name, kind, text in _subject_flags():
+        p.add_argument(c.flag(name), dest=name, type=kind, help=text)
+    p.add_argument("--input", help="CSV of subjects, one row each (columns as the flags); the "
+                   "subject flags then do not apply")
+    p.add_argument("--output", help="CSV to write: input columns, values used, results")
+    p.add_argument("--json", action="store_true", help="print JSON records")
+    p.add_argument("--plot", help="PNG of the force-time curves (the first 10 subjects)")
+    p.add_argument("--gradients", action="store_true", help="add d_peak_d_* columns")
+    p.add_argument("--dt", type=c.number(0.0, 1e-2, lo_open=True),
+                   help="largest time step in s (5e-5 if not given)")
+    p.add_argument("--scheme", default="monolithic", choices=["monolithic", "partitioned"],
+                   type=str.lower, help="Newmark update: both masses together, or the paper's "
+                   "order")
+    p.add_argument("--dtype", default="float64", choices=["float64", "float32"],
+                   help="floating-point precision")
+    p.add_argument("--parameter-set", default=None, help=sets + " (lau2022 if not given)")
+    p.add_argument("--uncertainty", action="store_true",
+                   help="add the 5/50/95 %% predictive quantiles of the peak, from the "
+                        "parameter set's posterior draws (hipjax-calibrated, hipjax-bayes or a "
+                        "`fit --method nuts` file)")
+    c.add_law_flags(p)
+    p.set_defaults(func=run)
+
+
+def _frame(args):
+    if args.input:
+        given = [c.flag(name) for name, _, _ in _subject_flags()
+                 if getattr(args, name) is not None]
+        if given:
+            raise InputError(f"{' '.join(given)}: the subject flags do not apply with --input "
+                             "(put them in the CSV's columns)")
+        return c.read_input(args.input), args.input
+    row = {name: getattr(args, name) for name, _, _ in _subject_flags()
+           if getattr(args, name) is not None}
+    missing = [c.flag(n) for n in ("sex", "height_m", "mass_kg") if n not in row]
+    if missing:
+        raise InputError(f"give {' '.join(missing)} (or --input FILE.csv)")
+    return pd.DataFrame([row]), "flags"
+
+
+def run(args):
+    import hipjax
+
+    frame, source = _frame(args)
+    # The table and the plot come from the same options (the plot's curves
+    # are those of the first rows' very run).
+    run_options = dict(dt=args.dt, scheme=args.scheme, dtype=args.dtype,
+                       parameter_set=args.parameter_set, source=source, **c.law_options(args))
+    try:
+        with c.printed_warnings():
+            out = hipjax.predict(frame, gradients=args.gradients,
+                                 uncertainty=args.uncertainty, **run_options)
+    except InputError as err:
+        if err.source == "flags" and err.column:
+            raise InputError(f"{c.flag(err.column)}: {err.detail}") from None
+        raise
+    flagged = [(i, text) for i, text in enumerate(out["warnings"]) if text]
+    for i, text in flagged[:MAX_ROW_WARNINGS]:
+        c.warn(f"row {i + 1}: {text}")
+    if len(flagged) > MAX_ROW_WARNINGS:
+        c.warn(f"{len(flagged) - MAX_ROW_WARNINGS} more row(s) have warnings (the output's "
+               "`warnings` column has them all)")
+    if args.plot:
+        _plot(frame, out, run_options, args.plot)
+    if args.output:
+        c.write_csv(out, args.output, f"{len(out)} rows")
+    elif args.json:
+        print(out.to_json(orient="records", indent=1))
+    elif len(out) == 1:
+        _one(out.iloc[0], args, out.columns)
+    else:
+        # The same units as the one-subject view; the output file keeps SI.
+        view = out[["sex", "height_m", "mass_kg", "floor", "peak_force_N"]].copy()
+        if args.uncertainty:
+            view["q05_N"], view["q95_N"] = out.peak_force_q05_N, out.peak_force_q95_N
+        view["time_to_peak_ms"] = 1e3 * out.time_to_peak_s
+        view["peak_reached"] = out.peak_reached
+        print(view.to_string(index=False, formatters={
+            "height_m": "{:.3f}".format, "mass_kg": "{:.1f}".format,
+            "peak_force_N": "{:.1f}".format, "time_to_peak_ms": "{:.2f}".format,
+            "q05_N": "{:.1f}".format, "q95_N": "{:.1f}".format}))
+    return 0
+
+
+def _plot(frame, out, run_options, path):
+    import warnings
+
+    import hipjax
+    from hipjax import plots
+
+    first = frame.iloc[:10].reset_index(drop=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # said once above
+        curves = hipjax.trajectory(first, **run_options)
+    label = [f"row {i + 1}: {first.sex[i]}, {out.floor[i]}"
+             + ("" if out.protector[i] == "none" else f", {out.protector[i]}")
+             for i in range(len(first))]
+    c.save_plot(plots.force_time([(label[i], g.time_s, g.force_N)
+                                  for i, g in curves.groupby("row")]), path)
+
+
+def _one(r, args, columns):
+    for column, label, unit, scale, fmt in SUMMARY:
+        print(f"{label:>18s}: {fmt.format(r[column] * scale)} {unit}".rstrip())
+    print(f"{'peak reached':>18s}: {bool(r.peak_reached)}")
+    if args.uncertainty:
+        print(f"{'90 % predictive':>18s}: {r.peak_force_q05_N:.1f} - "
+              f"{r.peak_force_q95_N:.1f} N (median {r.peak_force_q50_N:.1f})")
+    print(f"{'protector':>18s}: {r.protector}")
+    print(f"{'tissue law':>18s}: {r.spring_law if 'spring_law' in columns else ''}".rstrip())
+    print(f"{'damping from':>18s}: {r.damping_class} ({r.parameter_set})")
+    if args.gradients:
+        for column in columns:
+            if column.startswith("d_peak_d_"):
+                print(f"{column:>18s}: {r[column]:.6g}")
+    sys.stdout.flush()

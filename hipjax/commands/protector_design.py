@@ -1,0 +1,93 @@
+"""`hipjax protector-design`: the pad thickness and stiffness that minimise a
+cohort's expected fracture probability."""
+
+from hipjax.commands import _common as c
+
+HELP = ("pad thickness and stiffness minimising a cohort's expected fracture probability, "
+        "by gradient")
+
+
+def add(sub, sets):
+    e = c.make_parser(sub, "protector-design", HELP,
+                      "hipjax protector-design --subjects 16 --max-thickness-m 0.015 --grid 5 "
+                      "--plot design.png",
+                      "hipjax protector-design --input subjects.csv --floor soft --output pad.json")
+    e.add_argument("--input", help="CSV cohort (predict's columns; its floor and protector "
+                   "columns are replaced); default: the default cohort, standing falls")
+    c.add_subjects(e, 16)
+    e.add_argument("--floor", default="rigid", type=str.lower,
+                   help="the floor every subject falls on")
+    e.add_argument("--min-thickness-m", dest="min_thickness",
+                   type=c.number(0.0, 0.1, lo_open=True), default=0.004, help="thinnest pad (m)")
+    e.add_argument("--max-thickness-m", dest="max_thickness",
+                   type=c.number(0.0, 0.1, lo_open=True), default=0.02,
+                   help="thickest pad (m): the comfort bound")
+    e.add_argument("--min-stiffness-N-per-m", dest="min_stiffness",
+                   type=c.number(100.0, 1e8), default=2e4,
+                   help="lowest initial pad stiffness (N/m)")
+    e.add_argument("--max-stiffness-N-per-m", dest="max_stiffness",
+                   type=c.number(100.0, 1e8), default=2e6,
+                   help="highest initial pad stiffness (N/m)")
+    e.add_argument("--like", default="Safehip Soft",
+                   help="the catalogue protector whose other properties (plateau, load share, "
+                   "mass, densification strain, damping) the pad keeps")
+    c.add_pad_flags(e, "instead of --like's")
+    e.add_argument("--steps", type=c.number(1, 10_000, integer=True), default=40,
+                   help="optimiser steps")
+    e.add_argument("--grid", type=c.number(2, 50, integer=True), default=None,
+                   help="also evaluate an N x N grid over the bounds (the check)")
+    e.add_argument("--parameter-set", default=None, help=sets)
+    e.add_argument("--seed", type=c.number(0, None, integer=True), default=0,
+                   help="random seed of the default cohort")
+    e.add_argument("--output", help="JSON file to write")
+    e.add_argument("--json", action="store_true", help="print the result as JSON")
+    e.add_argument("--plot", help="PNG: the grid's map with both optima (with --grid), "
+                   "else the objective by step")
+    c.add_law_flags(e)
+    e.set_defaults(func=run)
+
+
+def run(args):
+    from hipjax import plots, population
+
+    c.ordered(args, "min_thickness", "max_thickness")
+    c.ordered(args, "min_stiffness", "max_stiffness")
+    if args.pad_thickness_m is not None or args.pad_stiffness_N_per_m is not None:
+        from hipjax.errors import InputError
+
+        raise InputError("--pad-thickness-m and --pad-stiffness-N-per-m are what the design "
+                         "chooses: give their bounds instead (--min-thickness-m, ...)")
+    frame = c.cohort_input(args, ("floor", "protector"))
+    if frame is None:
+        frame = population.cohort(args.subjects, seed=args.seed)
+    pad = {field: getattr(args, dest) for dest, field, _ in c.pad_flags()
+           if getattr(args, dest) is not None}
+    with c.printed_warnings():
+        r = population.protector_design(
+            frame, floor=args.floor, thickness_bounds=(args.min_thickness, args.max_thickness),
+            stiffness_bounds=(args.min_stiffness, args.max_stiffness), like=args.like,
+            steps=args.steps, grid=(args.grid, args.grid) if args.grid else None,
+            parameter_set=args.parameter_set, progress=True, **pad, **c.law_options(args))
+    summary = {k: v for k, v in r.items() if k not in ("history", "grid")}
+    if args.json:
+        import json
+
+        print(json.dumps(summary, indent=1))
+    else:
+        fixed = ", ".join(f"{k} {v:g}" for k, v in r["held_fixed"].items())
+        print(f"pad: {1e3 * r['thickness_m']:.1f} mm, initial stiffness "
+              f"{r['stiffness_N_per_m'] / 1e3:.0f} kN/m (held fixed, as {r['like']}: {fixed})\n"
+              f"expected fracture probability: {r['objective']:.4f} (planned path "
+              f"{r['planned_objective']:.4f}) against {r['unprotected']:.4f} without a pad\n"
+              f"on bounds: {', '.join(r['on_bound']) or 'none'}; converged: {r['converged']}"
+              + (f"\ngrid best: {1e3 * r['grid_best']['thickness_m']:.1f} mm, "
+                 f"{r['grid_best']['stiffness_N_per_m'] / 1e3:.0f} kN/m, "
+                 f"{r['grid_best']['objective']:.4f}" if "grid_best" in r else ""))
+    if args.output:
+        c.write_json(summary, args.output)
+    if args.plot:
+        fig = plots.design_map(r) if "grid" in r else plots.history(
+            r["history"], ylabel="expected fracture probability",
+            title="Protector design: objective by step")
+        c.save_plot(fig, args.plot)
+    return 0

@@ -1,0 +1,42 @@
+"""`hipjax sensitivity`: derivatives and elasticities of the peak force."""
+
+from hipjax.commands import _common as c
+
+HELP = "elasticities of the peak force (forward-mode AD)"
+
+
+def add(sub, sets):
+    s = c.make_parser(sub, "sensitivity", HELP,
+                      "hipjax sensitivity --input subjects.csv --output elasticities.csv "
+                      "--plot tornado.png",
+                      "hipjax sensitivity --input subjects.csv --protector 'Safehip Soft' --json")
+    s.add_argument("--input", required=True, help="CSV of subjects (as predict)")
+    s.add_argument("--output", help="CSV to write (one row per subject and quantity)")
+    s.add_argument("--json", action="store_true", help="print the mean elasticities as JSON")
+    s.add_argument("--plot", help="PNG tornado plot of the mean elasticities")
+    s.add_argument("--parameter-set", default=None, help=sets)
+    s.add_argument("--protector", default=None, type=str,
+                   help="a protector of data/protector_models.csv for rows without a "
+                   "`protector` cell (none if not given)")
+    c.add_law_flags(s)
+    s.set_defaults(func=run)
+
+
+def run(args):
+    from hipjax import plots, sensitivity
+
+    frame = c.read_input(args.input)
+    with c.printed_warnings():
+        table = sensitivity.local(frame, parameter_set=args.parameter_set,
+                                  protector=args.protector, **c.law_options(args))
+    mean = table.groupby("quantity", sort=False)["elasticity"].mean()
+    mean = mean.sort_values(key=abs, ascending=False)
+    c.print_table(mean.rename("mean_elasticity").reset_index(), args,
+                  mean.to_string(float_format=lambda v: f"{v:+.3f}"))
+    if args.output:
+        c.write_csv(table, args.output)
+    if args.plot:
+        c.save_plot(plots.tornado(mean.index, mean.values,
+                                  title=f"Mean elasticity over {len(frame)} subject(s)"),
+                    args.plot)
+    return 0
