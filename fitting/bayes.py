@@ -142,13 +142,13 @@ class Calibration:
 
 def prepare(targets, parameter_set="lau2022", *, dt=None, contact=options.CONTACT,
             fine_relax=FINE_RELAX, law=None, inputs=False):
-    calibrate_inputs = bool(inputs)
     """A Calibration of a targets frame (data/calibration_targets.csv's schema),
     under the tissue contact law `contact` (hipjax.tissue.CONTACTS), at the
     time step dt (default CALIBRATION_DT_S) and, for light floors, the step
     fine_relax levels coarser than the general criterion's (0: that step).
     law: the tissue's spring law (default: the parameter set's); inputs:
     calibrate the input sub-models too (INPUT_PARAMETERS)."""
+    calibrate_inputs = bool(inputs)
     targets = targets.reset_index(drop=True)
     des = observe.design(targets)
     params = hipjax.load_parameter_set(parameter_set) if isinstance(parameter_set, str) \
@@ -335,9 +335,10 @@ def predictor(cal):
     return f
 
 
-def _predict(cal, theta):
-    """The same predictions through plain JAX differentiation (the reference
-    for the forward-mode rule, and the path without gradients)."""
+def predict(cal, theta):
+    """The predicted value of every target at theta (zeros: the prepared
+    parameter set itself), through plain JAX differentiation: the reference
+    for predictor's forward-mode rule, and the path without gradients."""
     factors = log_factors(cal, theta)
     return _observed(cal, factors, *_run(cal, factors)[:3])
 
@@ -550,7 +551,7 @@ def predictive(cal, theta_draws, sigma, sigma_att, shift, *, seed=0, sigma_input
     targets, plus measurement noise at the target's own reported spread and
     the model error of that draw (sigma_input for the input sub-models'
     targets). Returns (model values, predictive)."""
-    f = jax.jit(jax.vmap(lambda t: _predict(cal, t)))
+    f = jax.jit(jax.vmap(lambda t: predict(cal, t)))
     values = np.asarray(f(jnp.asarray(theta_draws)))
     rng = np.random.default_rng(seed)
     noise = rng.standard_normal(values.shape)
@@ -637,7 +638,7 @@ def pointwise_log_likelihood(cal, post, *, batch=256):
 
     @jax.jit
     def one(t, s, sa, si, tau, zz):
-        return target_log_likelihood(cal, _predict(cal, t), s, sa, si, tau, zz)
+        return target_log_likelihood(cal, predict(cal, t), s, sa, si, tau, zz)
 
     batched = jax.jit(jax.vmap(one))
     parts = [np.asarray(batched(*(jnp.asarray(x[i:i + batch]) for x in (theta, *scales, z))))

@@ -22,11 +22,14 @@ from fitting.classes import with_scheme
 from fitting.optimize import fit
 from fitting.problem import Problem
 from fitting.recover import table3_cases
-from fitting.spec import GROUPS, default_specs, get
+from fitting.spec import default_specs, get
 from fitting.uncertainty import cross_validate, intervals
 
 SET_NAME = "hipjax-experiments"
-NAMES = list(GROUPS["stiffness"]) + ["damping_F_all", "damping_M_all"]
+# The shipped set was fitted in the regressions' own coefficients.
+STIFFNESS = ("stiffness_coefficient_F", "stiffness_exponent_F", "stiffness_coefficient_M",
+             "stiffness_exponent_M")
+NAMES = list(STIFFNESS) + ["damping_F_all", "damping_M_all"]
 
 
 def base_params():
@@ -87,7 +90,7 @@ def _write_set(fitted, result, ci):
     table = pd.read_csv(path, dtype=str, keep_default_na=False)
     table = table[table.parameter_set != SET_NAME]
     rows = []
-    for name in GROUPS["stiffness"]:
+    for name in STIFFNESS:
         field = "stiffness_coefficient_kN_per_m" if "coefficient" in name else "stiffness_exponent"
         rows.append({"parameter_set": SET_NAME, "name": field, "sex": name[-1],
                      "value": f"{result.values[name]:.6g}",

@@ -147,7 +147,7 @@ def validate(targets, *, progress=True, seed=0, contact="kelvin_voigt", method="
         values, pred = bayes.predictive(test, theta, post.flat("sigma_model"),
                                         post.flat("sigma_attenuation"), shift, seed=seed + k)
         table = _table(test, values, pred)
-        lau = np.asarray(bayes._predict(bayes.prepare(targets[held]), np.zeros(5)))
+        lau = np.asarray(bayes.predict(bayes.prepare(targets[held]), np.zeros(5)))
         table["lau2022"] = lau
         table["lau2022_error"] = np.where(test.log_target, 100 * (lau - test.value) / test.value,
                                           lau - test.value)

@@ -1,22 +1,34 @@
 """`hipjax fit --method map|nuts`: the hierarchical calibration (fitting.bayes)
-on a calibration-targets file, written as a fit result that `predict
---parameter-set FILE` (and `--uncertainty`, for nuts) accepts."""
+of a measurements file (fitting.experiments), written as a fit result that
+`predict --parameter-set FILE` (and `--uncertainty`, for nuts) accepts.
+
+Every run prints the fitted values with their intervals (MAP: the Laplace
+approximation at the mode; NUTS: the posterior's 2.5-97.5 % quantiles), says
+whether the data identify them (a posterior as wide as its prior is the
+prior's), and writes the residuals (fitted against measured, per row) and a
+parity plot beside the result; NUTS also the posterior as ArviZ
+InferenceData (netCDF) with az.summary's diagnostics and trace and pair plots.
+"""
 
 import json
 import sys
 
 import numpy as np
+import pandas as pd
 
 import hipjax
-from hipjax import data, io, params as hparams
+from hipjax import io, params as hparams
 
-from fitting import bayes
-from fitting.calibrate_bayes import draws_frame, physical_values, predictive_check
+from fitting import bayes, experiments
+from fitting.cli_fit import beside
 
 # Below these the chains have not mixed or explored enough to trust an
 # interval (the thresholds of Vehtari et al. 2021, doi:10.1214/20-BA1221).
 MAX_R_HAT = 1.01
 MIN_ESS = 400
+# A parameter whose posterior (or Laplace) spread is this close to its
+# prior's is not identified by the data: the prior decides it.
+PRIOR_LIKE = 0.9
 
 
 def run(args):
@@ -24,78 +36,229 @@ def run(args):
         import numpyro  # noqa: F401
     except ImportError:
         raise hipjax.InputError("--method map and nuts need numpyro: pip install "
-                                "'hipjax[bayes]'", column="--method") from None
-    if args.output:
-        io.check_writable(args.output)
-    targets = data.load_calibration_targets(args.cases)
-    base_name = args.parameter_set or "lau2022"
-    base = hipjax.load_parameter_set(base_name)
-    cal = bayes.prepare(targets, base)
+                                "'hipjax[bayes]'") from None
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        targets = experiments.read(args.cases)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    base = hipjax.load_parameter_set(args.parameter_set or "lau2022")
+    cal = bayes.prepare(targets, base, law=args.law, inputs=bool(args.inputs))
+    print(f"{args.method}: {cal.n_targets} measurements of {len(cal.studies)} stud(ies), law "
+          f"{cal.law}{', input sub-models calibrated' if args.inputs else ''}; parameters "
+          f"{list(cal.names)}", file=sys.stderr, flush=True)
     if args.method == "map":
-        values, _ = bayes.map_fit(cal)
-        theta = np.array([float(values[n]) for n in bayes.PHYSICAL])
-        post = None
+        print("map: L-BFGS on the posterior's log density...", file=sys.stderr, flush=True)
+        values, unconstrained = bayes.map_fit(cal)
+        theta = np.array([float(values[n]) for n in cal.names])
+        sd = laplace_sd(cal, unconstrained)
+        lows, highs = theta - 1.96 * sd, theta + 1.96 * sd
+        post, scales = None, {k: float(values[k]) for k in _SCALES if k in values}
     else:
-        post = bayes.sample(cal, chains=args.chains, draws=args.draws, warmup=args.warmup,
-                            progress=sys.stderr.isatty(), workers=args.workers)
-        theta = np.median(bayes.theta_draws(post), axis=0)
-    a_f, b_f, a_m, b_m = physical_values(theta, base)[0]
-    fitted = {"stiffness_coefficient_F": a_f, "stiffness_exponent_F": b_f,
-              "stiffness_coefficient_M": a_m, "stiffness_exponent_M": b_m}
-    factor = float(np.exp(theta[4]))
-    table = np.asarray(base.damping_N_s_per_m, float) * factor
-    for s, sex in enumerate("FM"):
-        for j, label in enumerate(base.bmi_class_labels):
-            fitted[f"damping_{sex}_{label}"] = table[s, j]
-    sim = bayes.simulate(cal, theta)
-    warnings = _warnings(cal, post, np.asarray(sim[2]))
-    for text in warnings:
+        post = bayes.sample(cal, chains=args.chains or 4, draws=args.draws or 1000,
+                            warmup=args.warmup or 300, progress=True,
+                            workers=args.workers or 1)
+        draws = bayes.theta_draws(post)
+        theta = np.median(draws, axis=0)
+        sd = draws.std(axis=0)
+        lows, highs = np.quantile(draws, [0.025, 0.975], axis=0)
+        scales = {k: float(np.median(post.flat(k))) for k in _SCALES if k in post.samples}
+    fitted_set = bayes.parameter_set_at(cal, theta, f"{base.name}+fit")
+    identified, notes = _identified(cal, sd, post)
+    fitted = _native(fitted_set, base, cal)
+    table = pd.DataFrame({"parameter": list(cal.names), "fitted": theta, "low_95": lows,
+                          "high_95": highs, "sd": sd,
+                          "prior_sd": [bayes.PRIOR_SD[n] for n in cal.names]})
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"identified: {identified}")
+    warnings_ = notes + _warnings(cal, post, np.asarray(bayes.simulate(cal, theta)[2]))
+    for text in warnings_:
         print(f"warning: {text}", file=sys.stderr)
+    pred = np.asarray(bayes.predict(cal, theta))
+    residuals = pd.DataFrame({"target_id": cal.targets["target_id"],
+                              "study": cal.targets["study"],
+                              "quantity": cal.targets["quantity"], "measured": cal.value,
+                              "fitted": pred,
+                              "error": np.where(cal.log_target, pred / cal.value - 1,
+                                                pred - cal.value),
+                              "error_unit": np.where(cal.log_target, "relative", "absolute")})
     report = {"method": args.method, "parameter_set_base": base.name,
-              "parameters": {k: float(v) for k, v in fitted.items()},
-              "coefficients": {n: float(v) for n, v in zip(bayes.PHYSICAL, theta)},
-              "priors_sd": bayes.PRIOR_SD, "targets": int(cal.n_targets),
-              "studies": list(cal.studies), "warnings": warnings,
-              "units": {"stiffness_coefficient": "kN/m (K = a * BMI^b)",
-                        "damping": "N s/m"}}
+              "spring_law": cal.law, "contact": cal.contact,
+              "parameters": fitted,
+              "coefficients": {n: float(v) for n, v in zip(cal.names, theta)},
+              "intervals95": {n: [float(a), float(b)] for n, a, b in zip(cal.names, lows,
+                                                                          highs)},
+              "error_scales": scales, "identified": identified,
+              "priors_sd": {n: bayes.PRIOR_SD[n] for n in cal.names},
+              "targets": int(cal.n_targets), "studies": list(cal.studies),
+              "warnings": warnings_,
+              "residuals": json.loads(residuals.to_json(orient="records")),
+              "units": {"stiffness_coefficient": "kN/m (K = a * BMI^b)", "damping": "N s/m"}}
     if post is not None:
-        summary = post.summary
-        report["posterior"] = json.loads(summary.to_json(orient="records"))
-        report["diagnostics"] = {"divergences": post.divergences,
-                                 "max_r_hat": float(summary["r_hat"].max()),
-                                 "min_ess": float(summary["ess"].min()),
-                                 "mean_leapfrog_steps": post.mean_leapfrog_steps,
-                                 "sampling_time_s": post.sampling_time_s,
-                                 "wall_time_s": post.wall_time_s}
-        report["checks"] = json.loads(predictive_check(cal, post).to_json(orient="records"))
-        frame = draws_frame(post, base)  # damping_factor relative to the median above
-        report["draws"] = {c: frame[c].round(8).tolist() for c in
-                           ("stiffness_coefficient_F", "stiffness_exponent_F",
-                            "stiffness_coefficient_M", "stiffness_exponent_M",
-                            "damping_factor", "sigma_model", "tau")}
+        _posterior_parts(report, cal, post, base, args)
+    plot = args.plot or (beside(args.output, ".parity.png") if args.output else None)
+    if plot:
+        _parity(residuals, plot)
     text = json.dumps(report, indent=1, allow_nan=False)
     if args.output:
         io.write_text(text + "\n", args.output)
-        print(f"wrote {args.output}", file=sys.stderr)
+        io.announce(args.output)
+        io.write_csv(residuals, beside(args.output, ".residuals.csv"))
+        io.announce(beside(args.output, ".residuals.csv"), "the residuals")
         hparams.from_fit(args.output)  # the file must load as a parameter set
     else:
         print(text)
     return 0
 
 
+_SCALES = ("sigma_model", "sigma_attenuation", "sigma_input", "tau")
+
+
+def laplace_sd(cal, unconstrained, h=1e-4):
+    """The posterior sd of each parameter by the Laplace approximation at the
+    mode: the inverse Hessian of the negative log density in numpyro's
+    unconstrained space, the Hessian by central differences of its gradient
+    (step 1e-4: truncation ~1e-8 of the curvature, rounding ~1e-12 / 1e-4);
+    the physical parameters are unconstrained, so their sd is read off directly
+    (power_n1, positive, by its log: sd ~ value x sd of log)."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+    from numpyro.infer.util import potential_energy
+
+    fn = bayes.numpyro_model(cal)
+    flat, unravel = ravel_pytree(unconstrained)
+    grad = jax.jit(jax.grad(lambda x: potential_energy(fn, (), {}, unravel(x))))
+    n = flat.size
+    hess = np.zeros((n, n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        hess[:, i] = (np.asarray(grad(flat + e)) - np.asarray(grad(flat - e))) / (2 * h)
+    hess = 0.5 * (hess + hess.T)
+    try:
+        cov = np.linalg.inv(hess)
+        diag = np.diag(cov)
+    except np.linalg.LinAlgError:
+        diag = np.full(n, np.inf)
+    sd_flat = np.sqrt(np.where(diag > 0, diag, np.inf))
+    sd_tree = unravel(sd_flat)
+    out = []
+    for name in cal.names:
+        s = float(np.asarray(sd_tree[name]))
+        if name in bayes.HALF_NORMAL:  # numpyro's space is its log
+            s = s * float(np.exp(np.asarray(unconstrained[name])))
+        out.append(s)
+    return np.array(out)
+
+
+def _identified(cal, sd, post):
+    notes = []
+    for name, s in zip(cal.names, sd):
+        prior = bayes.PRIOR_SD[name]
+        if not np.isfinite(s) or s >= PRIOR_LIKE * prior:
+            notes.append(f"{name}: its spread ({s:.3g}) is that of its prior ({prior:g}): the "
+                         "measurements do not identify it, the prior decides it")
+    return not notes, notes
+
+
+def _native(fitted_set, base, cal):
+    """The fitted set as `parameters` of a fit result (names of
+    hipjax.params.known_names that differ from the base set)."""
+    out = {}
+    for name in hparams.known_names(fitted_set):
+        value = hparams.value_of(fitted_set, name)
+        try:
+            before = hparams.value_of(base, name)
+        except ValueError:
+            before = np.nan
+        if not np.isclose(value, before, rtol=1e-12, atol=0):
+            out[name] = float(value)
+    for name in ("densification_factor", "power_exponent", "jackknife_mass_fraction",
+                 "video_fall_velocity_m_s"):
+        if name not in out and not np.isclose(hparams.value_of(fitted_set, name),
+                                              hparams.value_of(base, name)):
+            out[name] = hparams.value_of(fitted_set, name)
+    return out
+
+
+def _posterior_parts(report, cal, post, base, args):
+    """NUTS: diagnostics, checks and draws in the report; InferenceData,
+    az.summary, trace and pair plots beside the output."""
+    import arviz as az
+
+    from fitting.calibrate_bayes import predictive_check
+    from fitting.compare import draws_table
+
+    summary = post.summary
+    report["posterior"] = json.loads(summary.to_json(orient="records"))
+    report["diagnostics"] = {"divergences": post.divergences,
+                             "max_r_hat": float(summary["r_hat"].max()),
+                             "min_ess": float(summary["ess"].min()),
+                             "mean_leapfrog_steps": post.mean_leapfrog_steps,
+                             "sampling_time_s": post.sampling_time_s,
+                             "wall_time_s": post.wall_time_s}
+    report["checks"] = json.loads(predictive_check(cal, post).to_json(orient="records"))
+    theta = bayes.theta_draws(post)
+    saved = {k: post.flat(k) for k in ("sigma_model", "tau")}
+    frame = draws_table(cal, theta, saved, np.median(theta, axis=0))
+    keep = [c for c in frame.columns if c not in ("draw", "source", "location", "doi",
+                                                  "obtained", "note")]
+    report["draws"] = {c: frame[c].round(8).tolist() for c in keep}
+    if not args.output:
+        return
+    idata = bayes.inference_data(post.calibration, post)
+    nc = beside(args.output, ".posterior.nc")
+    io.write_atomic(nc, lambda tmp: idata.to_netcdf(tmp))
+    io.announce(nc, "the posterior (ArviZ InferenceData)")
+    report["az_summary"] = json.loads(az.summary(idata, var_names=list(cal.names)).reset_index()
+                                      .rename(columns={"index": "parameter"})
+                                      .to_json(orient="records"))
+    import matplotlib.pyplot as plt
+
+    from hipjax import plots
+
+    for suffix, draw in ((".trace.png", lambda: az.plot_trace(idata, var_names=list(cal.names))),
+                         (".pair.png", lambda: az.plot_pair(idata, var_names=list(cal.names)))):
+        axes = draw()
+        fig = np.asarray(axes).ravel()[0].figure
+        fig.tight_layout()
+        plots.save(fig, beside(args.output, suffix))
+        io.announce(beside(args.output, suffix))
+        plt.close("all")
+
+
+def _parity(residuals, path):
+    from hipjax import plots
+
+    measured = residuals["measured"].to_numpy()[:, None] * np.ones((1, 2))
+    plots.save(plots.parity(measured, {"fitted": residuals["fitted"].to_numpy()},
+                            labels=list(residuals["target_id"].astype(str)),
+                            title="Fitted against measured (each in its unit)"), path)
+    io.announce(path)
+
+
 def _warnings(cal, post, time_to_peak):
     out = []
-    free = len(bayes.PHYSICAL)
+    free = len(cal.names)
     if free >= cal.n_targets:
         out.append(f"{free} physical coefficients for {cal.n_targets} targets: the priors "
                    "decide the result")
-    at_contact = np.flatnonzero(np.asarray(cal.design.weights)[:, time_to_peak == 0].any(axis=1))
+    at_contact = np.flatnonzero(np.asarray(cal.design.weights)[:, time_to_peak == 0].any(axis=1)
+                                & ~cal.input_target)
     if at_contact.size:
         ids = cal.targets["target_id"].iloc[at_contact].tolist()
         out.append(f"target(s) {ids}: the peak sits at the instant of contact (the damper's "
                    "c v), an artefact of Kelvin-Voigt contact")
     if post is not None:
         s = post.summary
+        # An error scale no measurement informs follows its prior: its
+        # diagnostics say nothing about the fit.
+        unused = set()
+        if not (cal.targets["quantity"] == "attenuation").any():
+            unused.add("sigma_attenuation")
+        s = s[~s["parameter"].isin(unused)]
         if post.divergences:
             out.append(f"{post.divergences} divergent transitions: the intervals may be "
                        "biased; raise the target acceptance or reparametrise")

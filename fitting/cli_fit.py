@@ -1,90 +1,141 @@
-"""`hipjax fit`: calibrate parameters to the target peaks of a cases file."""
+"""`hipjax fit --method lsq`: least squares of chosen parameters to the
+measured peak forces of a measurements file (fitting.experiments)."""
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 import hipjax
 from hipjax import io
 
+from fitting import experiments
 from fitting import spec as _spec
 from fitting.classes import with_scheme
 from fitting.optimize import fit
 from fitting.problem import Problem
-from fitting.uncertainty import intervals
+from fitting.uncertainty import identification, intervals
 
 REPORTED = ("stiffness_coefficient_F", "stiffness_exponent_F", "stiffness_coefficient_M",
             "stiffness_exponent_M")
 
 
+def beside(output, suffix):
+    """A file next to --output: out/fit.json -> out/fit.residuals.csv."""
+    path = Path(output)
+    return str(path.with_name(path.stem + suffix))
+
+
 def run(args):
-    if getattr(args, "method", "lsq") in ("map", "nuts"):
-        from fitting import cli_bayes
-        return cli_bayes.run(args)
     if not args.fit:
         raise hipjax.InputError("--method lsq needs at least one --fit (stiffness, damping, "
-                                "thickness or a parameter name)", column="--fit")
-    cases = io.read_table(args.cases)
+                                "thickness or a parameter name)")
+    with _printed():
+        table = experiments.read(args.cases)
+    cases = experiments.as_cases(table)
     params = hipjax.load_parameter_set(args.parameter_set or "lau2022")
     if args.bmi_classes:
         params = with_scheme(params, args.bmi_classes)
     # Problem turns the --fit names and groups into specs (damping: the classes
     # that hold a case, on a WHO-class table if the set has none).
-    problem = Problem(cases, params, list(args.fit), loss=args.loss,
-                      target_column=args.target_column)
+    problem = Problem(cases, params, list(args.fit), loss=args.loss or "relative",
+                      target_column="target_peak_N")
     params, names = problem.params, problem.names
-    result = fit(problem, n_starts=args.starts, progress=True)
+    result = fit(problem, n_starts=args.starts or 4, progress=True)
     ci, _ = intervals(problem, result)
+    identified, notes = identification(problem, result, ci)
     fitted = problem.params_at(result.z)
-    keys = list(REPORTED) + [f"damping_{s}_{c}" for s in "FM" for c in fitted.bmi_class_labels]
-    parameters = {k: _spec.get(fitted, k) for k in keys if fitted.has_damping or
-                  not k.startswith("damping")}
+    # The set's own names (what `--parameter-set FILE` loads); the fitted
+    # names (a stiffness at the reference BMI) beside them.
+    keys = list(dict.fromkeys([n for n in names if not n.startswith(_spec.AT_REFERENCE)]
+                              + list(REPORTED)
+                              + [f"damping_{s}_{c}" for s in "FM"
+                                 for c in fitted.bmi_class_labels]))
+    parameters = {k: _spec.get(fitted, k) for k in keys
+                  if fitted.has_damping or not k.startswith("damping")}
+    values = {n: _spec.get(fitted, n) for n in names}
     peaks = np.asarray(problem.peaks(result.z))
-    residuals = np.asarray(problem.residuals(result.z))
     sim = problem.simulate(result.z)
     reached = np.asarray(sim.peak_reached)
     t_peak = np.asarray(sim.time_to_peak_s)
-    warnings = _warnings(names, problem, t_peak, ci, result.z)
+    warnings = notes + _warnings(names, problem, t_peak, ci, result.z)
+    t = problem.targets
+    residuals = pd.DataFrame({
+        "target_id": table["target_id"], "study": table["study"], "quantity": "peak_force",
+        "measured": np.where(t.is_range, np.nan, np.asarray(t.peak_N)),
+        "measured_low": np.where(t.is_range, np.asarray(t.low_N), np.nan),
+        "measured_high": np.where(t.is_range, np.asarray(t.high_N), np.nan),
+        "fitted": peaks, "rel_error": np.asarray(problem.residuals(result.z)),
+        "time_to_peak_s": t_peak, "peak_reached": reached})
+    _print_table(names, values, ci, identified)
     for text in warnings:
         print(f"warning: {text}", file=sys.stderr)
-    t = problem.targets
     report = {
+        "method": "lsq",
         "parameters": parameters,
         "fitted": names,
+        "fitted_values": values,
         "parameter_set_base": params.name,
-        "ci95": {k: ([_finite(v) for v in ci[k]] if k in ci else None) for k in parameters},
+        "spring_law": params.spring_law, "contact": params.contact,
+        "ci95": {k: [_finite(v) for v in ci[k]] for k in names},
+        "identified": identified,
         "warnings": warnings,
-        "residuals": [{"row": i + 1,
-                       "target_peak_N": None if t.is_range[i] else _float(t.peak_N[i]),
-                       "target_low_N": _float(t.low_N[i]) if t.is_range[i] else None,
-                       "target_high_N": _float(t.high_N[i]) if t.is_range[i] else None,
-                       "fitted_peak_N": float(peaks[i]), "rel_error": float(residuals[i]),
-                       "time_to_peak_s": float(t_peak[i]),
-                       "peak_reached": bool(reached[i])} for i in range(len(peaks))],
+        "residuals": json.loads(residuals.to_json(orient="records")),
         "loss": result.loss,
         "converged": result.converged,
         "wall_time_s": result.wall_time_s,
-        "units": {"stiffness_coefficient": "kN/m (K = a * BMI^b)", "damping": "N s/m"},
+        "units": {"stiffness_at_25": "kN/m (K at BMI 25)",
+                  "stiffness_coefficient": "kN/m (K = a * BMI^b)", "damping": "N s/m"},
     }
-    if getattr(args, "plot", None):
-        from hipjax import plots
-
-        t = problem.targets
-        targets = np.where(np.asarray(t.is_range)[:, None],
-                           np.column_stack([t.low_N, t.high_N]),
-                           np.asarray(t.peak_N)[:, None] * np.ones((1, 2)))
-        plots.save(plots.parity(targets, {"fitted": peaks}, labels=[str(i + 1) for i in
-                                                                   range(len(peaks))],
-                                title="Fitted vs target peak"), args.plot)
-        print(f"wrote {args.plot}", file=sys.stderr)
-    text = json.dumps(report, indent=1)
+    plot = args.plot or (beside(args.output, ".parity.png") if args.output else None)
+    if plot:
+        _parity(residuals, plot)
+    text = json.dumps(report, indent=1, allow_nan=False)
     if args.output:
         io.write_text(text + "\n", args.output)
-        print(f"wrote {args.output}", file=sys.stderr)
+        io.announce(args.output)
+        io.write_csv(residuals, beside(args.output, ".residuals.csv"))
+        io.announce(beside(args.output, ".residuals.csv"), "the residuals")
     else:
         print(text)
     return 0
+
+
+class _printed:
+    """Python warnings inside printed as `warning: ...`."""
+
+    def __enter__(self):
+        import warnings
+
+        self._catch = warnings.catch_warnings(record=True)
+        self._caught = self._catch.__enter__()
+        warnings.simplefilter("always")
+
+    def __exit__(self, *exc):
+        self._catch.__exit__(*exc)
+        for w in self._caught:
+            print(f"warning: {w.message}", file=sys.stderr)
+
+
+def _print_table(names, parameters, ci, identified):
+    print(f"{'parameter':>26s}  {'fitted':>11s}  95 % interval")
+    for name in names:
+        low, high = ci.get(name, (np.nan, np.nan))
+        print(f"{name:>26s}  {parameters[name]:11.5g}  [{low:.4g}, {high:.4g}]")
+    print(f"identified: {identified}")
+
+
+def _parity(residuals, path):
+    from hipjax import plots
+
+    measured = np.column_stack([residuals["measured_low"].fillna(residuals["measured"]),
+                                residuals["measured_high"].fillna(residuals["measured"])])
+    plots.save(plots.parity(measured, {"fitted": residuals["fitted"].to_numpy()},
+                            labels=list(residuals["target_id"].astype(str)),
+                            title="Fitted against measured peak"), path)
+    io.announce(path)
 
 
 def _float(x):
@@ -115,7 +166,4 @@ def _warnings(names, problem, t_peak, ci, z):
                    "time step than the one planned at the start values, so their fitted peaks "
                    "are less accurate than predict's; refit from the fitted values "
                    "(--parameter-set with this file)")
-    unbounded = [k for k, (lo, hi) in ci.items() if not (np.isfinite(lo) and np.isfinite(hi))]
-    if unbounded:
-        out.append(f"unbounded 95 % interval for {unbounded}: the cases do not identify them")
     return out

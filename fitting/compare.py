@@ -101,7 +101,7 @@ def validate(targets, law, inputs, *, seed=0, progress=True):
                                         seed=seed + k, sigma_input=sigma_input)
         table = _table(test, values, pred)
         base = bayes.prepare(targets[held], law="nested", inputs=False)
-        lau = np.asarray(bayes._predict(base, np.zeros(len(base.names))))
+        lau = np.asarray(bayes.predict(base, np.zeros(len(base.names))))
         table["lau2022"] = lau
         table["lau2022_error"] = np.where(test.log_target, 100 * (lau - test.value) / test.value,
                                           lau - test.value)

@@ -80,7 +80,18 @@ class Design:
 
 
 def design(targets):
-    """The Design of a targets frame (data/calibration_targets.csv's schema)."""
+    """The Design of a targets frame (data/calibration_targets.csv's schema).
+    predict input columns beyond SUBJECT_COLUMNS (a tissue override, a
+    custom floor) are refused where filled: the calibration simulates each
+    group from these columns only."""
+    from hipjax import frame as _frame
+
+    extra = [c for c in _frame.INPUT_COLUMNS if c in targets and c not in SUBJECT_COLUMNS
+             and c != "sex" and targets[c].notna().any()]
+    if extra:
+        raise ValueError(f"columns {extra}: the hierarchical calibration (--method map, nuts) "
+                         f"simulates each measurement from {list(SUBJECT_COLUMNS)} only; drop "
+                         "them, or fit with --method lsq")
     rows, w, w_ref = [], [], []
     index = {}
 

@@ -1,6 +1,7 @@
 """Free parameters: name, initial value, bounds, transform, optional prior.
 
 Names (the JSON keys of `hipjax fit`):
+    stiffness_at_25_<S> (kN/m, K at BMI 25: the `stiffness` group's)
     stiffness_coefficient_<S>  (kN/m, K = a * BMI^b)   stiffness_exponent_<S>
     thickness_slope_<S> (mm)   thickness_intercept_<S> (mm)
     damping_<S>_<class>  (N s/m)       and the scalars of ParameterSet
@@ -15,12 +16,51 @@ import numpy as np
 from hipjax.params import NAMED_BY_SEX as _BY_SEX
 from hipjax.params import NAMED_SCALARS as _SCALARS
 from hipjax.params import known_names  # noqa: F401  (part of this module's API)
-from hipjax.params import locate as _locate
-from hipjax.params import value_of as get
-from hipjax.params import with_values as apply  # noqa: F401  (API)
+from hipjax.params import locate as _params_locate
+from hipjax.params import value_of as _value_of
+from hipjax.params import with_values as _with_values
+
+# The stiffness regression K = a BMI^b is fitted as K at a reference BMI and
+# b (stiffness_at_25_<S>, kN/m): a and b trade off almost perfectly over the
+# BMI of a few cases (their posterior correlation -0.99), K25 and b do not.
+REFERENCE_BMI = 25.0
+AT_REFERENCE = "stiffness_at_25_"
+
+
+def _locate(params, name):
+    if name.startswith(AT_REFERENCE) and name[len(AT_REFERENCE):] in ("F", "M"):
+        return name
+    return _params_locate(params, name)
+
+
+def get(params, name):
+    """A parameter's value (stiffness_at_25_<S>: a 25^b, in kN/m)."""
+    if name.startswith(AT_REFERENCE):
+        s = "FM".index(name[-1])
+        a = float(np.asarray(params.stiffness_coefficient_kN_per_m)[s])
+        b = float(np.asarray(params.stiffness_exponent)[s])
+        return a * REFERENCE_BMI**b
+    return _value_of(params, name)
+
+
+def apply(params, names, values):
+    """params with the named entries replaced (values may be traced); a
+    stiffness at the reference BMI sets the coefficient a = K25 25^-b with
+    the exponent b as it is after the others are applied."""
+    names = list(names)
+    at_ref = [(n, v) for n, v in zip(names, values) if n.startswith(AT_REFERENCE)]
+    rest = [(n, v) for n, v in zip(names, values) if not n.startswith(AT_REFERENCE)]
+    out = _with_values(params, [n for n, _ in rest], [v for _, v in rest])
+    for name, k25 in at_ref:
+        s = "FM".index(name[-1])
+        b = out.stiffness_exponent[s]
+        out = _with_values(out, [f"stiffness_coefficient_{name[-1]}"],
+                           [k25 * REFERENCE_BMI ** (-b)])
+    return out
 
 # (lower, upper, transform) by kind of parameter.
 _BOUNDS = {"stiffness_coefficient": (10.0, 1e5, "log"),
+           "stiffness_at_25": (0.1, 1e4, "log"),
            "stiffness_exponent": (-3.0, 1.0, "identity"),
            "thickness_slope": (0.1, 10.0, "identity"),
            "thickness_intercept": (-100.0, 50.0, "identity"),
@@ -34,8 +74,8 @@ _BOUNDS = {"stiffness_coefficient": (10.0, 1e5, "log"),
            "jackknife_mass_fraction": (0.05, 1.0, "log"),
            "pointmass_mass_fraction": (0.05, 1.0, "log"),
            "video_fall_velocity_m_s": (0.3, 6.0, "log")}
-GROUPS = {"stiffness": ("stiffness_coefficient_F", "stiffness_exponent_F",
-                        "stiffness_coefficient_M", "stiffness_exponent_M"),
+GROUPS = {"stiffness": ("stiffness_at_25_F", "stiffness_exponent_F",
+                        "stiffness_at_25_M", "stiffness_exponent_M"),
           "thickness": ("thickness_slope_F", "thickness_intercept_F",
                         "thickness_slope_M", "thickness_intercept_M")}
 
@@ -72,7 +112,8 @@ class ParameterSpec:
 
 def spec_for(params, name, **overrides):
     kind = name if name in _SCALARS else next(
-        (p for p in list(_BY_SEX) + ["damping"] if name.startswith(p + "_")), None)
+        (p for p in ["stiffness_at_25"] + list(_BY_SEX) + ["damping"]
+         if name.startswith(p + "_")), None)
     _locate(params, name)
     lower, upper, transform = _BOUNDS[kind]
     initial = get(params, name)

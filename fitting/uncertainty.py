@@ -44,6 +44,46 @@ def intervals(problem, result, level=0.95):
     return out, cov
 
 
+# A fit is not identified when a parameter sits at (within this share of the
+# range of) a bound, when its 95 % interval spans more than WIDE_DECADES
+# decades (log-fitted) or more than half its allowed range (the others), or
+# when the information matrix J^T W J is rank deficient (its smallest
+# eigenvalue below RANK_TOLERANCE of its largest).
+AT_BOUND = 1e-3
+WIDE_DECADES = 2.0
+RANK_TOLERANCE = 1e-10
+
+
+def identification(problem, result, ci):
+    """(identified, warnings naming the parameters) of a least-squares fit."""
+    z = np.asarray(result.z)
+    notes = []
+    for i, s in enumerate(problem.specs):
+        lo, hi = float(problem.lower[i]), float(problem.upper[i])
+        if min(z[i] - lo, hi - z[i]) <= AT_BOUND * (hi - lo):
+            side = "lower" if z[i] - lo <= hi - z[i] else "upper"
+            notes.append(f"{s.name} ends on its {side} bound "
+                         f"({s.lower if side == 'lower' else s.upper:g}): the data do not "
+                         "hold it inside the bounds")
+        a, b = ci[s.name]
+        if not (np.isfinite(a) and np.isfinite(b)):
+            notes.append(f"{s.name}: the 95 % interval is unbounded")
+        elif s.transform == "log" and a > 0 and np.log10(b / a) > WIDE_DECADES:
+            notes.append(f"{s.name}: the 95 % interval [{a:.3g}, {b:.3g}] spans "
+                         f"{np.log10(b / a):.1f} decades")
+        elif s.transform != "log" and b - a > 0.5 * (s.upper - s.lower):
+            notes.append(f"{s.name}: the 95 % interval [{a:.3g}, {b:.3g}] spans more than "
+                         "half its allowed range")
+    j = np.asarray(problem.jacobian(z)) * np.sqrt(np.asarray(problem.targets.weight))[:, None]
+    eig, vec = np.linalg.eigh(j.T @ j)
+    if eig.max() <= 0 or eig.min() <= RANK_TOLERANCE * eig.max():
+        loads = np.abs(vec[:, 0])
+        names = [problem.specs[i].name for i in np.flatnonzero(loads > 0.3)]
+        notes.append(f"the information matrix is rank deficient: {names} trade off (the data "
+                     "fix a combination of them, not each)")
+    return not notes, notes
+
+
 def cross_validate(make_problem, cases, *, study_column="study", progress=False, **fit_kwargs):
     """Leave one study out: fit on the rest, predict the held-out cases.
 

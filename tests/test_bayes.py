@@ -35,7 +35,7 @@ def test_log_density_is_the_stated_model(rigid):
     values = dict(zip(bayes.PHYSICAL, THETA), sigma_model=0.15, sigma_attenuation=3.0,
                   tau=0.2, study_z=jnp.asarray(z))
     got, _ = log_density(bayes.numpyro_model(cal), (), {}, values)
-    pred = np.asarray(bayes._predict(cal, THETA))
+    pred = np.asarray(bayes.predict(cal, THETA))
     mu = np.log(pred) + 0.2 * z[cal.study]
     scale = np.sqrt(cal.scale**2 + 0.15**2)
     want = stats.norm.logpdf(np.log(cal.value), mu, scale).sum()
@@ -57,7 +57,7 @@ def test_forward_mode_gradient(rigid):
         return jnp.sum(weights * jnp.log(f(t)))
 
     def plain(t):
-        return jnp.sum(weights * jnp.log(bayes._predict(cal, t)))
+        return jnp.sum(weights * jnp.log(bayes.predict(cal, t)))
     x = jnp.asarray(THETA)
     g = jax.jit(jax.grad(loss))(x)
     g_rev = jax.jit(jax.jacfwd(plain))(x)
@@ -77,7 +77,7 @@ def test_forward_mode_gradient(rigid):
 def test_map_recovers_known_coefficients(rigid):
     import dataclasses
 
-    truth = np.asarray(bayes._predict(rigid, THETA))
+    truth = np.asarray(bayes.predict(rigid, THETA))
     cal = dataclasses.replace(rigid, value=truth, scale=np.full(rigid.n_targets, 1e-4))
     values, _ = bayes.map_fit(cal)
     got = np.array([float(values[n]) for n in bayes.PHYSICAL])

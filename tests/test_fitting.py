@@ -146,14 +146,41 @@ def test_cli_fit_writes_the_promised_json(tmp_path):
                      "--fit", "stiffness_exponent_F", "--starts", "1",
                      "--output", str(out)]) == 0
     report = __import__("json").loads(out.read_text())
-    for key in ("parameters", "ci95", "residuals", "loss", "converged"):
+    for key in ("parameters", "ci95", "residuals", "loss", "converged", "identified"):
         assert key in report
     assert report["parameters"]["stiffness_coefficient_F"] == pytest.approx(1500.0, rel=5e-3)
     assert report["parameters"]["stiffness_exponent_F"] == pytest.approx(-1.25, rel=5e-3)
     low, high = report["ci95"]["stiffness_coefficient_F"]
     assert low <= report["parameters"]["stiffness_coefficient_F"] <= high
     assert len(report["residuals"]) == 6
-    assert {"target_peak_N", "fitted_peak_N", "rel_error"} <= set(report["residuals"][0])
+    assert {"measured", "fitted", "rel_error"} <= set(report["residuals"][0])
+    # the residuals and a parity plot beside the result
+    assert len(pd.read_csv(tmp_path / "fit.residuals.csv")) == 6
+    assert (tmp_path / "fit.parity.png").stat().st_size > 1000
+
+
+def test_an_unidentified_fit_says_so(tmp_path, capsys):
+    # Six pelvis-release drops of one BMI per sex cannot fix a BMI exponent:
+    # the fit must say `identified: false`, naming the exponents, and print
+    # its fitted values; the stiffness at BMI 25 (what the `stiffness` group
+    # fits) is identified.
+    from hipjax import cli
+
+    cases = pd.DataFrame({"sex": ["F", "F", "F", "M", "M", "M"],
+                          "height_m": [1.62, 1.62, 1.62, 1.78, 1.78, 1.78],
+                          "mass_kg": [60.0] * 3 + [80.0] * 3, "fall": "pointmass",
+                          "drop_height_m": [0.03, 0.05, 0.07] * 2,
+                          "target_peak_N": [700, 900, 1050, 950, 1200, 1400]})
+    src, out = tmp_path / "own.csv", tmp_path / "own.json"
+    cases.to_csv(src, index=False)
+    assert cli.main(["fit", "--input", str(src), "--fit", "stiffness", "--starts", "2",
+                     "--output", str(out)]) == 0
+    report = __import__("json").loads(out.read_text())
+    assert report["identified"] is False
+    assert any("stiffness_exponent" in w for w in report["warnings"])
+    assert not any("stiffness_at_25" in w for w in report["warnings"])
+    printed = capsys.readouterr().out
+    assert "stiffness_at_25_F" in printed and "identified: False" in printed
 
 
 def test_cli_fit_refuses_bad_cases(tmp_path):

@@ -1,0 +1,281 @@
+"""One experiment format for every fit method (`hipjax fit --input FILE` with
+--method lsq, map or nuts): predict's input columns plus the measured value,
+one row per measurement. The columns, their units and defaults are COLUMNS
+(docs/experiments.md is written from it: `python -m fitting.experiments --docs`);
+`hipjax fit --template FILE` writes a template.
+
+read() returns the file in the calibration-targets schema (fitting.observe
+and fitting.bayes read it; the least-squares Problem reads its peak forces).
+data/calibration_targets.csv is a file of this format with every column filled.
+"""
+
+import argparse
+import warnings
+
+import numpy as np
+import pandas as pd
+
+from hipjax import io
+from hipjax.errors import InputError
+
+# (column, unit, required, default, meaning)
+COLUMNS = (
+    ("sex", "", "yes", "", "F or M (or give male_fraction for a mixed group)"),
+    ("height_m", "m", "yes", "", "body height"),
+    ("mass_kg", "kg", "yes", "", "body mass"),
+    ("value", "as quantity", "yes*", "",
+     "the measured value; *or target_peak_N, or target_low_N and target_high_N for a range"),
+    ("target_peak_N", "N", "", "",
+     "a measured peak force (the least-squares files' name for value)"),
+    ("target_low_N", "N", "", "", "lower end of a measured range (with target_high_N)"),
+    ("target_high_N", "N", "", "", "upper end of a measured range"),
+    ("quantity", "", "", "peak_force",
+     "peak_force (N), secant_stiffness (N/m), energy_stiffness (N/m), attenuation (%), "
+     "time_to_peak (s), soft_tissue_thickness (m), impact_velocity (m/s), effective_mass (kg)"),
+    ("sd", "as quantity", "", "", "the measurement's spread (empty: none reported)"),
+    ("protocol", "", "", "from fall",
+     "pelvis_release, standing_fall, cadaver_rig, drop_tower, video_fall, other "
+     "(default: pelvis_release for a pointmass fall, standing_fall for jackknife, "
+     "cadaver_rig for given, video_fall for video)"),
+    ("fall", "", "", "from protocol", "jackknife, pointmass, given or video (as predict)"),
+    ("drop_height_m", "m", "", "", "drop height of a pointmass fall"),
+    ("velocity_m_s", "m/s", "", "", "measured impact velocity (overrides the fall model)"),
+    ("effective_mass_kg", "kg", "", "", "measured effective mass (overrides the fall model)"),
+    ("tissue_stiffness_factor", "", "", "1", "tissue stiffness factor (gelatine: 2)"),
+    ("floor", "", "", "rigid", "a floor of data/floors.csv"),
+    ("reference_floor", "", "", "", "an attenuation's reference floor (needed for attenuation)"),
+    ("male_fraction", "", "", "from sex", "share of men in the group (0-1)"),
+    ("study", "", "", "own data", "the study (its set-up effect is shared by its rows)"),
+    ("weight", "", "", "1", "least squares only: the row's weight (>= 0)"),
+    ("target_id", "", "", "row<N>", "an identifier of the row"),
+    ("source", "", "", "", "provenance: the paper or lab notebook (warned if missing)"),
+    ("location", "", "", "", "provenance: table, figure or page"),
+    ("doi", "", "", "", "provenance: DOI or URL"),
+    ("obtained", "", "", "reported", "provenance: reported, digitised, derived, assumed"),
+)
+PROVENANCE = ("source", "location", "doi", "obtained")
+FALL_PROTOCOL = {"pointmass": "pelvis_release", "jackknife": "standing_fall",
+                 "given": "cadaver_rig", "video": "video_fall"}
+PROTOCOL_FALL = {"pelvis_release": "pointmass", "standing_fall": "jackknife",
+                 "cadaver_rig": "given", "drop_tower": "given", "video_fall": "video",
+                 "other": "jackknife"}
+# Columns a row may carry beside these: predict's inputs (they pass to the
+# simulation) and labels.
+KNOWN = {c[0] for c in COLUMNS} | {"case_id", "n", "low", "high", "unit", "assumption",
+                                    "note", "source_table", "source_row", "label", "id"}
+
+
+def read(path_or_frame, *, source=None):
+    """The experiments of a file (or frame) in the calibration-targets
+    schema, checked: every missing required column named at once, numbers
+    finite and in range, provenance optional (warned)."""
+    if isinstance(path_or_frame, pd.DataFrame):
+        frame, source = path_or_frame.copy(), source or "experiments"
+    else:
+        frame, source = io.read_table(path_or_frame), source or path_or_frame
+    frame.columns = [str(c).strip() for c in frame.columns]
+    if len(frame) == 0:
+        raise InputError("no rows", source=source)
+    has_value = "value" in frame or "target_peak_N" in frame or \
+        {"target_low_N", "target_high_N"} <= set(frame.columns)
+    missing = [c for c in ("height_m", "mass_kg") if c not in frame]
+    if "sex" not in frame and "male_fraction" not in frame:
+        missing.insert(0, "sex")
+    if not has_value:
+        missing.append("value (or target_peak_N)")
+    if missing:
+        raise InputError(f"missing column(s) {missing}; the format is in docs/experiments.md "
+                         "(`hipjax fit --template FILE` writes one)", source=source)
+    out = pd.DataFrame(index=frame.index)
+    n = len(frame)
+
+    def text(column, default):
+        if column not in frame:
+            return pd.Series([default] * n, index=frame.index)
+        return frame[column].astype(object).where(frame[column].notna(), default).astype(str) \
+            .str.strip().replace("", default)
+
+    def number(column):
+        if column not in frame:
+            return np.full(n, np.nan)
+        values = pd.to_numeric(frame[column], errors="coerce").to_numpy(float)
+        bad = frame[column].notna().to_numpy() & ~np.isfinite(values)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"'{frame[column].iloc[i]}' is not a finite number",
+                             source=source, row=i + 1, column=column)
+        return values
+
+    quantity = text("quantity", "peak_force").str.lower()
+    from fitting import observe
+
+    for i, q in enumerate(quantity):
+        if q not in observe.QUANTITIES:
+            raise InputError(f"quantity '{q}' must be one of {list(observe.QUANTITIES)}",
+                             source=source, row=i + 1, column="quantity")
+    value = number("value")
+    peak, low, high = number("target_peak_N"), number("target_low_N"), number("target_high_N")
+    value = np.where(np.isnan(value), peak, value)
+    ranged = np.isnan(value) & np.isfinite(low) & np.isfinite(high)
+    value = np.where(ranged, np.sqrt(np.abs(low * high)), value)
+    for i in np.flatnonzero(np.isnan(value)):
+        raise InputError("no measured value: give value (or target_peak_N, or target_low_N "
+                         "and target_high_N)", source=source, row=int(i) + 1, column="value")
+    positive = quantity != "attenuation"
+    for i in np.flatnonzero(positive & ~(value > 0)):
+        raise InputError(f"{value[i]:g} must be > 0 for a {quantity.iloc[i]}", source=source,
+                         row=int(i) + 1, column="value")
+    for i in np.flatnonzero(ranged & ~(low <= high)):
+        raise InputError("target_low_N must not exceed target_high_N", source=source,
+                         row=int(i) + 1, column="target_low_N")
+    sd = number("sd")
+    # A printed range read as mean +- 2 SD on a log scale (as fitting.targets).
+    sd = np.where(ranged & np.isnan(sd), value * np.log(np.abs(high / low)) / 4.0, sd)
+    for i in np.flatnonzero(np.isfinite(sd) & (sd < 0)):
+        raise InputError("sd must be >= 0", source=source, row=int(i) + 1, column="sd")
+    weight = number("weight")
+    for i in np.flatnonzero(np.isfinite(weight) & (weight < 0)):
+        raise InputError("weight must be >= 0", source=source, row=int(i) + 1, column="weight")
+    fall = text("fall", "").str.lower()
+    protocol = text("protocol", "").str.lower()
+    protocol = protocol.where(protocol != "", fall.map(FALL_PROTOCOL).fillna("pelvis_release"))
+    for i, p in enumerate(protocol):
+        if p not in PROTOCOL_FALL:
+            raise InputError(f"protocol '{p}' must be one of {list(PROTOCOL_FALL)}",
+                             source=source, row=i + 1, column="protocol")
+    fall = fall.where(fall != "", protocol.map(PROTOCOL_FALL))
+    male = number("male_fraction")
+    if "sex" in frame:
+        sex = text("sex", "").str.upper().str[:1]
+        bad = ~sex.isin(["F", "M"]) & np.isnan(male)
+        if bad.any():
+            i = int(np.argmax(bad.to_numpy()))
+            raise InputError(f"sex '{frame['sex'].iloc[i]}' must be F or M (or give "
+                             "male_fraction)", source=source, row=i + 1, column="sex")
+        male = np.where(np.isnan(male), (sex == "M").to_numpy(float), male)
+    for i in np.flatnonzero(~((male >= 0) & (male <= 1))):
+        raise InputError(f"male_fraction {male[i]:g} must be in [0, 1]", source=source,
+                         row=int(i) + 1, column="male_fraction")
+    for column in ("height_m", "mass_kg"):
+        v = number(column)
+        for i in np.flatnonzero(~(v > 0)):
+            raise InputError(f"{column} must be a number > 0", source=source, row=int(i) + 1,
+                             column=column)
+        out[column] = v
+    attenuation = (quantity == "attenuation").to_numpy()
+    ref = text("reference_floor", "")
+    for i in np.flatnonzero(attenuation & (ref == "").to_numpy()):
+        raise InputError("an attenuation needs its reference_floor", source=source,
+                         row=int(i) + 1, column="reference_floor")
+    absent = [c for c in PROVENANCE if c not in frame]
+    if absent:
+        warnings.warn(f"{source}: no provenance columns {absent}: fine for your own data, but "
+                      "a published number should say where it was read", stacklevel=2)
+    ids = text("target_id", "")
+    if "case_id" in frame:
+        ids = ids.where(ids != "", text("case_id", ""))
+    ids = ids.where(ids != "", pd.Series([f"row{i + 1}" for i in range(n)], index=frame.index))
+    if ids.duplicated().any():
+        i = int(np.argmax(ids.duplicated().to_numpy()))
+        raise InputError(f"target_id '{ids.iloc[i]}' appears twice", source=source,
+                         row=i + 1, column="target_id")
+    out = out.assign(
+        target_id=ids.to_numpy(), study=text("study", "own data").to_numpy(),
+        quantity=quantity.to_numpy(), protocol=protocol.to_numpy(), fall=fall.to_numpy(),
+        male_fraction=male, drop_height_m=number("drop_height_m"),
+        velocity_m_s=number("velocity_m_s"), effective_mass_kg=number("effective_mass_kg"),
+        tissue_stiffness_factor=np.nan_to_num(number("tissue_stiffness_factor"), nan=1.0),
+        floor=text("floor", "rigid").str.lower().to_numpy(),
+        reference_floor=ref.str.lower().to_numpy(), value=value, sd=sd,
+        low=np.where(ranged, low, number("low")), high=np.where(ranged, high, number("high")),
+        weight=np.nan_to_num(weight, nan=1.0),
+        source=text("source", "").to_numpy(), location=text("location", "").to_numpy(),
+        doi=text("doi", "").to_numpy(), obtained=text("obtained", "reported").to_numpy())
+    # predict's other input columns (tissue overrides, custom floors) pass
+    # through to the simulation; a method that cannot use one refuses it.
+    from hipjax import frame as _frame
+
+    for column in _frame.INPUT_COLUMNS:
+        if column in frame and column not in out and column != "sex":
+            out[column] = frame[column].to_numpy()
+    return out.reset_index(drop=True)
+
+
+def as_cases(experiments):
+    """The least-squares cases of experiments (fitting.Problem's input):
+    predict's columns per sex (a mixed group is refused: least squares fits
+    one subject per row), target_peak_N or the range, weight."""
+    bad = experiments["quantity"] != "peak_force"
+    if bad.any():
+        i = int(np.argmax(bad.to_numpy()))
+        raise InputError(f"--method lsq fits peak forces only; row {i + 1} is a "
+                         f"{experiments['quantity'].iloc[i]} (use --method map or nuts)",
+                         column="quantity")
+    mixed = ~experiments["male_fraction"].isin([0.0, 1.0])
+    if mixed.any():
+        i = int(np.argmax(mixed.to_numpy()))
+        raise InputError(f"--method lsq fits one subject per row; row {i + 1} is a mixed "
+                         "group (male_fraction between 0 and 1): use --method map or nuts",
+                         column="male_fraction")
+    cases = pd.DataFrame({
+        "case_id": experiments["target_id"], "study": experiments["study"],
+        "sex": np.where(experiments["male_fraction"] == 1.0, "M", "F"),
+        "height_m": experiments["height_m"], "mass_kg": experiments["mass_kg"],
+        "fall": experiments["fall"], "drop_height_m": experiments["drop_height_m"],
+        "velocity_m_s": experiments["velocity_m_s"],
+        "effective_mass_kg": experiments["effective_mass_kg"],
+        "tissue_stiffness_factor": experiments["tissue_stiffness_factor"],
+        "floor": experiments["floor"], "weight": experiments["weight"]})
+    from hipjax import frame as _frame
+
+    for column in _frame.INPUT_COLUMNS:
+        if column in experiments and column not in cases and column != "sex":
+            cases[column] = experiments[column].to_numpy()
+    ranged = (np.isfinite(experiments["low"]) & np.isfinite(experiments["high"])).to_numpy()
+    cases["target_peak_N"] = np.where(ranged, np.nan, experiments["value"])
+    cases["target_low_N"] = np.where(ranged, experiments["low"], np.nan)
+    cases["target_high_N"] = np.where(ranged, experiments["high"], np.nan)
+    return cases
+
+
+TEMPLATE = pd.DataFrame([
+    {"target_id": "drop1", "study": "my lab 2026", "sex": "F", "height_m": 1.65,
+     "mass_kg": 62.0, "fall": "pointmass", "drop_height_m": 0.05, "floor": "rigid",
+     "quantity": "peak_force", "value": 1010.0, "sd": 60.0,
+     "source": "lab notebook 3, p. 12", "obtained": "reported"},
+    {"target_id": "drop2", "study": "my lab 2026", "sex": "M", "height_m": 1.80,
+     "mass_kg": 80.0, "fall": "pointmass", "drop_height_m": 0.05, "floor": "rigid",
+     "quantity": "peak_force", "value": 1240.0, "sd": 75.0,
+     "source": "lab notebook 3, p. 13", "obtained": "reported"},
+    {"target_id": "drop3", "study": "my lab 2026", "sex": "F", "height_m": 1.65,
+     "mass_kg": 62.0, "fall": "pointmass", "drop_height_m": 0.05, "floor": "soft",
+     "quantity": "attenuation", "value": 14.0, "sd": 2.0, "reference_floor": "rigid",
+     "source": "lab notebook 3, p. 14", "obtained": "derived"},
+])
+
+
+def write_template(path):
+    """A template experiments file (three rows: two drops, one attenuation)."""
+    io.write_csv(TEMPLATE, path)
+
+
+def docs_table():
+    """COLUMNS as the Markdown table of docs/experiments.md."""
+    lines = ["| column | unit | required | default | meaning |", "|---|---|---|---|---|"]
+    for name, unit, required, default, meaning in COLUMNS:
+        lines.append(f"| `{name}` | {unit} | {required} | {default} | {meaning} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m fitting.experiments", description=__doc__)
+    ap.add_argument("--docs", action="store_true", help="print the columns table")
+    args = ap.parse_args(argv)
+    if args.docs:
+        print(docs_table())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
