@@ -28,7 +28,7 @@ notebooks: $(STAMP)
 
 # Executed copies (with their figures) for reading without a kernel.
 notebooks-run: $(STAMP)
-	$(BIN)/python notebooks/execute.py --output notebooks/executed
+	$(BIN)/python notebooks/execute.py --output out/notebooks
 
 clean:
 	rm -rf $(VENV) reproduce_out

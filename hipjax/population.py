@@ -60,6 +60,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     """
     floors = floors or list(data.load_floors().floor)
     protectors = list(protectors or ["none"])
+    # a protector is a catalogue name, or (label, {field: value}) for a custom pad
+    labels = [p if isinstance(p, str) else p[0] for p in protectors]
     show = progress or (progress is None and sys.stderr.isatty())
     strength = risk.strength()
     rows, peaks = [], {}
@@ -67,8 +69,12 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
         inputs, _, _, _, params = api.prepare(frame.assign(floor=name),
                                               parameter_set=parameter_set)
         law, cont = api.laws(params, spring_law, contact)
-        for pad_name in protectors:
-            pads = protector.from_names([pad_name] * len(frame))
+        for pad_name, pad in zip(labels, protectors):
+            if isinstance(pad, str):
+                pads = protector.from_names([pad] * len(frame))
+            else:
+                pads = protector.make(np.ones(len(frame), bool),
+                                      **{**protector.CUSTOM_DEFAULTS, **pad[1]})
             pads = pads if pads.present.any() else None
             cfg = model.config(inputs, spring=spring, protector=pads, spring_law=law,
                                contact=cont)
@@ -81,7 +87,7 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
             if show:
                 print(f"floor {label}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
             p = res.peak_force_N
-            peaks[name if protectors == ["none"] else (name, pad_name)] = p
+            peaks[name if labels == ["none"] else (name, pad_name)] = p
             q = np.percentile(p, [5, 25, 50, 75, 95])
             ratio = np.asarray(risk.factor_of_risk(p, strength))
             row = {"floor": name, "protector": pad_name, "n": p.size, "mean_N": p.mean(),
@@ -111,24 +117,43 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
 
     The floor model has no compression limit, so without a constraint the
     softest, thickest floor always wins. max_deflection_fraction (an
-    assumption, default 0.5; None to drop it) penalises any subject whose floor
-    deflection exceeds that fraction of the thickness (quadratic penalty,
-    1e4 N per unit of excess fraction squared, averaged over the cohort).
+    assumption, default 0.5; None to drop it) is a constraint: no subject's
+    floor deflection may exceed that fraction of the thickness. It is kept by
+    an augmented Lagrangian (a multiplier per subject, updated between rounds
+    of Adam steps, with a growing penalty weight; Nocedal & Wright, Numerical
+    Optimization, 2nd ed., Sec. 17.4): the result is the best design found
+    that keeps it (`feasible` True), or, if none does, the one that comes
+    closest, with `feasible` False.
 
     One plan (model.plan) holds for every floor in the bounds: each subject
     at the step predict would plan for the lightest floor (finer than dt for
     floors under about 1 cm) and to the end time of the softest; bounds whose
     lightest floor no step resolves are refused. Gradients by forward mode.
 
-    Returns a dict: stiffness_N_per_m, thickness_m, time_step_s, objective_N (the
-    penalised objective), peak_N (the cohort's mean or quantile peak alone),
-    rigid_N, attenuation_pct (of peak_N against the rigid floor),
-    max_deflection_fraction (largest floor deflection over thickness in the
-    cohort), on_bound (which bounds the optimum sits on), converged (the last
-    projected step moved z by less than 1e-4), history; and `score`, the
-    objective as a function of log(stiffness, thickness). progress: a line on
-    stderr every 10 % of the steps (None: on a terminal only).
+    Returns a dict: stiffness_N_per_m, thickness_m, time_step_s, peak_N (the
+    cohort's mean or quantile peak), rigid_N, attenuation_pct (of peak_N
+    against the rigid floor), max_deflection_fraction (largest floor
+    deflection over thickness in the cohort), limit (the constraint),
+    feasible, on_bound (which bounds the optimum sits on), converged (the
+    design keeps the constraint and the last round moved z by less than
+    1e-3 or changed the peak by less than 1e-3 of it), history
+    (the Lagrangian by step); and `score` and `deflection`, the peak and the
+    largest deflection fraction as functions of log(stiffness, thickness).
+    progress: a line on stderr every 10 % of the steps (None: on a terminal
+    only).
     """
+    if not (0 < stiffness_bounds[0] < stiffness_bounds[1]):
+        raise ValueError(f"stiffness_bounds {stiffness_bounds} must be 0 < low < high (N/m)")
+    if not (0 < thickness_bounds[0] < thickness_bounds[1]):
+        raise ValueError(f"thickness_bounds {thickness_bounds} must be 0 < low < high (m)")
+    if objective not in ("mean", "quantile"):
+        raise ValueError(f"objective '{objective}' must be 'mean' or 'quantile'")
+    if objective == "quantile" and not 0 < quantile < 1:
+        raise ValueError(f"quantile {quantile} must be in (0, 1)")
+    limit = max_deflection_fraction
+    if limit is not None and not 0 < limit <= 1:
+        raise ValueError(f"max_deflection_fraction {limit} must be in (0, 1]")
+
     def at_floor(k, t):
         return api.prepare(frame.assign(floor="custom", floor_stiffness_N_per_m=k,
                                         floor_thickness_m=t), parameter_set=parameter_set)
@@ -164,35 +189,64 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         return peak, res.max_floor_deflection_m / t
 
     def score(z):
+        return simulate(z)[0]
+
+    # Start at the stiffest, thickest floor (feasible when anything is).
+    z = jnp.log(jnp.array(start)) if start is not None else hi
+    scale = float(simulate(z)[0])  # the Lagrangian in units of the start's peak
+
+    def lagrangian(z, lam, mu):
         value, fraction = simulate(z)
-        if max_deflection_fraction is None:
-            return value
-        excess = jnp.maximum(fraction - max_deflection_fraction, 0.0)
-        return value + 1e4 * jnp.mean(excess**2)
+        out = value / scale
+        if limit is None:
+            return out
+        g = fraction - limit
+        return out + jnp.sum(jnp.maximum(0.0, lam + mu * g) ** 2 - lam**2) / (2.0 * mu)
 
     @jax.jit
-    def value_and_grad(z):
+    def value_and_grad(z, lam, mu):
         # forward mode: two tangents through the scans (the early exit kept)
-        values, grads = jax.vmap(lambda e: jax.jvp(score, (z,), (e,)))(jnp.eye(2))
+        values, grads = jax.vmap(lambda e: jax.jvp(lambda x: lagrangian(x, lam, mu), (z,),
+                                                   (e,)))(jnp.eye(2))
         return values[0], grads
-    # Start feasible, at the stiffest, thickest floor: the penalty's gradients
-    # are then small when first met, and Adam's step scale stays sensible.
-    z = jnp.log(jnp.array(start)) if start is not None else hi
-    opt = optax.adam(learning_rate)
-    state = opt.init(z)
-    history, moved = [], np.inf
-    show = sys.stderr.isatty() if progress is None else progress
-    for i in range(steps):
-        value, grad = value_and_grad(z)
-        history.append(float(value))
-        updates, state = opt.update(grad, state)
-        z_new = optax.projections.projection_box(optax.apply_updates(z, updates), lo, hi)
-        moved = float(jnp.max(jnp.abs(z_new - z)))
-        z = z_new
-        if show and (i + 1) % max(steps // 10, 1) == 0:
-            print(f"floor design: step {i + 1}/{steps}, objective {history[-1]:.1f} N",
-                  file=sys.stderr, flush=True)
-    value = float(score(z))
+
+    n = int(inputs.effective_mass_kg.shape[0])
+    lam, mu = jnp.zeros(n), jnp.asarray(10.0)
+    rounds = 1 if limit is None else min(6, max(steps // 10, 1))
+    per_round = max(steps // rounds, 1)
+    history, show = [], sys.stderr.isatty() if progress is None else progress
+    best = None  # (peak, z) of the best design that keeps the constraint
+    closest = None  # (largest fraction, z) when none does
+    moved, round_peaks = np.inf, []
+    for r in range(rounds):
+        # Each round starts Adam afresh at a halved rate: the multipliers move
+        # the optimum a little per round, and the smaller steps settle on it.
+        opt = optax.adam(learning_rate * 0.5**r)
+        state = opt.init(z)
+        z_round = z
+        for i in range(per_round):
+            value, grad = value_and_grad(z, lam, mu)
+            history.append(float(value) * scale)
+            updates, state = opt.update(grad, state)
+            z = optax.projections.projection_box(optax.apply_updates(z, updates), lo, hi)
+            step = r * per_round + i + 1
+            if show and step % max(rounds * per_round // 10, 1) == 0:
+                print(f"floor design: step {step}/{rounds * per_round}, Lagrangian "
+                      f"{history[-1]:.1f} N", file=sys.stderr, flush=True)
+        peak, fraction = (float(x) for x in (lambda o: (o[0], jnp.max(o[1])))(simulate(z)))
+        moved = float(jnp.max(jnp.abs(z - z_round)))
+        round_peaks.append(peak)
+        if limit is None or fraction <= limit * (1 + 1e-3):
+            if best is None or peak < best[0]:
+                best = (peak, z)
+        elif closest is None or fraction < closest[0]:
+            closest = (fraction, z)
+        if limit is not None:
+            g = simulate(z)[1] - limit
+            lam = jnp.maximum(0.0, lam + mu * g)
+            mu = mu * 4.0
+    feasible = best is not None
+    z = best[1] if feasible else closest[1]
     peak, fraction = simulate(z)
     edge = 1e-6
     on_bound = [name for name, hit in (
@@ -204,10 +258,15 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     rigid = float(np.mean(rigid_p) if objective == "mean" else np.quantile(rigid_p, quantile))
     return {"stiffness_N_per_m": float(jnp.exp(z[0])), "thickness_m": float(jnp.exp(z[1])),
             "time_step_s": float(plan.time_step_s.min()),
-            "objective_N": value, "peak_N": float(peak), "rigid_N": rigid,
+            "peak_N": float(peak), "rigid_N": rigid,
             "attenuation_pct": 100 * (1 - float(peak) / rigid),
-            "max_deflection_fraction": float(jnp.max(fraction)), "on_bound": on_bound,
-            "converged": moved < 1e-4, "history": history, "score": score}
+            "max_deflection_fraction": float(jnp.max(fraction)), "limit": limit,
+            "feasible": feasible, "on_bound": on_bound,
+            "converged": bool(feasible and (moved < 1e-3 or (
+                len(round_peaks) > 1 and abs(round_peaks[-1] - round_peaks[-2])
+                <= 1e-3 * abs(round_peaks[-1])))),
+            "history": history, "score": score,
+            "deflection": lambda z: jnp.max(simulate(z)[1])}
 
 
 def risk_frame(frame, peaks):
@@ -224,9 +283,13 @@ def risk_frame(frame, peaks):
     return pd.concat(parts, ignore_index=True)
 
 
+DESIGN_LIKE = "Safehip Soft"
+
+
 def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
-                     stiffness_bounds=(2e4, 2e6), plateau_force_N=protector.NO_PLATEAU_N,
-                     load_share=0.0, mass_kg=0.08, densification_strain=0.8, steps=60,
+                     stiffness_bounds=(2e4, 2e6), like=DESIGN_LIKE, plateau_force_N=None,
+                     load_share=None, mass_kg=None, densification_strain=None,
+                     damping_N_s_per_m=None, steps=60,
                      learning_rate=0.1, start=None, grid=None, parameter_set=None,
                      progress=None, spring_law=None, contact=None):
     """Choose a pad's thickness (m) and initial stiffness (N/m) within bounds
@@ -235,8 +298,11 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
     gradient: optax Adam on the logs, projected onto the bounds (the upper
     thickness bound is the comfort bound).
 
-    The pad's other properties are fixed: plateau force (default: none),
-    load share (default 0, a soft pad), mass, densification strain. Every
+    The pad's other properties are held fixed, at those of the catalogue
+    protector `like` (default Safehip Soft: the catalogue's fitted foam, its
+    2 kN plateau and fitted load share; data/protector_models.csv) unless
+    given: plateau force, load share, mass, densification strain, damping;
+    the result's `held_fixed` names them with their values. Every
     evaluation runs at one step: the finest that simulate_batch plans for the
     pads at the start and for the thinnest, stiffest pad of the bounds
     (checked again at the optimum through the planned path:
@@ -251,6 +317,24 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
     without a pad), on_bound, converged (the last five objectives within 1e-6
     relative of each other), history, and the grid entries when asked for.
     """
+    if not (0 < thickness_bounds[0] < thickness_bounds[1]):
+        raise ValueError(f"thickness_bounds {thickness_bounds} must be 0 < low < high (m)")
+    if not (0 < stiffness_bounds[0] < stiffness_bounds[1]):
+        raise ValueError(f"stiffness_bounds {stiffness_bounds} must be 0 < low < high (N/m)")
+    known = protector.catalogue()
+    name = {k.lower(): k for k in known}.get(str(like).lower())
+    if name is None:
+        raise ValueError(f"like '{like}' must be a protector of data/protector_models.csv: "
+                         f"{list(known)}")
+    base = known[name]
+    fixed = {"plateau_force_N": plateau_force_N, "load_share": load_share, "mass_kg": mass_kg,
+             "densification_strain": densification_strain,
+             "damping_N_s_per_m": damping_N_s_per_m}
+    fixed = {k: float(base[k]) if v is None else float(v) for k, v in fixed.items()}
+    protector.make([True], thickness_m=thickness_bounds[1], stiffness_N_per_m=stiffness_bounds[1],
+                   **fixed)  # the fixed properties checked against their ranges
+    plateau_force_N, load_share = fixed["plateau_force_N"], fixed["load_share"]
+    mass_kg, densification_strain = fixed["mass_kg"], fixed["densification_strain"]
     inputs, _, _, _, params = api.prepare(frame.assign(floor=floor), parameter_set=parameter_set)
     law, cont = api.laws(params, spring_law, contact)
     inputs = model.ModelInputs(*(np.asarray(x) for x in inputs))
@@ -264,7 +348,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
         return protector.rows(n, thickness_m=jnp.exp(z[0]), stiffness_N_per_m=jnp.exp(z[1]),
                               plateau_force_N=plateau_force_N, load_share=load_share,
                               mass_kg=mass_kg, densification_strain=densification_strain,
-                              damping_N_s_per_m=0.0)
+                              damping_N_s_per_m=fixed["damping_N_s_per_m"])
 
     def concrete(z):
         return protector.ProtectorInputs(*(np.asarray(x) for x in pads_at(z)))
@@ -325,6 +409,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
            "bottomed_out_fraction": float(np.mean(at_optimum.protector_bottomed_out)),
            "on_bound": on_bound, "converged": bool(np.ptp(history[-5:]) <= 1e-6 * history[-1]),
            "dt_s": float(plan.time_step_s.min()),
+           "like": name, "held_fixed": fixed,
            "history": history}
     if grid is not None:
         ts = np.exp(np.linspace(float(lo[0]), float(hi[0]), grid[0]))

@@ -238,8 +238,13 @@ def main(out_dir="reproduce_out", as_json=False, parameter_set=None):
         print(json.dumps({"table3": records(t3), "table4": records(t4), "summary": s},
                          indent=1))
     else:
-        show = t3[["case", "sex", "paper_model_peak_N", "hipjax_peak_N", "hipjax_vs_paper_pct",
-                   "experiment_peak_N", "hipjax_vs_experiment_pct", "paper_vs_experiment_pct"]]
+        # A measured range (case 1M: 4050-6420 N) is shown as the range, not as NaN.
+        measured = [f"{p:.0f}" if pd.notna(p) else f"{lo:.0f}-{hi:.0f}" for p, lo, hi in
+                    zip(t3.experiment_peak_N, t3.experiment_low_N, t3.experiment_high_N)]
+        show = t3[["case", "sex", "paper_model_peak_N", "hipjax_peak_N", "hipjax_vs_paper_pct"]
+                  ].assign(experiment_N=measured, hipjax_vs_experiment_pct=t3.
+                           hipjax_vs_experiment_pct, paper_vs_experiment_pct=t3.
+                           paper_vs_experiment_pct)
         print("Table 3 (rigid floor; errors in %)")
         print(show.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
         print("\nTable 4 (attenuation vs rigid, %, Case 3 subject)")

@@ -1,7 +1,9 @@
 """Write executed copies of the notebooks (outputs and figures included), for
 reading where no kernel runs: `make notebooks-run`.
 
-    python notebooks/execute.py --output notebooks/executed
+    python notebooks/execute.py --output out/notebooks
+
+The copies go to an ignored folder, so running them never changes a tracked file.
 """
 
 import argparse
@@ -15,7 +17,8 @@ HERE = Path(__file__).resolve().parent
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--output", default=str(HERE / "executed"), help="folder to write")
+    ap.add_argument("--output", default=str(HERE.parent / "out" / "notebooks"),
+                    help="folder to write")
     ap.add_argument("--only", action="append", help="a notebook's name (e.g. 06_hip_protectors), "
                     "repeatable; default: all")
     args = ap.parse_args(argv)

@@ -63,18 +63,26 @@ def test_elasticities_against_finite_differences():
 
 
 def test_floor_design_matches_grid_search():
+    # The constrained design (no subject's floor deflection past half its
+    # thickness) against a grid over the box: it keeps the constraint, and its
+    # peak is at least as low as the best grid point that keeps it (1e-3:
+    # the augmented Lagrangian stops within that of the boundary).
     c = population.cohort(32, seed=1).assign(tissue_damping_N_s_per_m=500.0)
     # Started inside the box, off every grid point below.
-    r = population.floor_design(c, steps=100, learning_rate=0.05, start=(1e5, 0.05))
+    r = population.floor_design(c, steps=150, learning_rate=0.05, start=(1e5, 0.05))
+    assert r["feasible"] and r["converged"]
+    assert r["max_deflection_fraction"] <= 0.5 * (1 + 1e-3)
     ks = np.geomspace(20e3, 500e3, 13)   # spacing: factor 1.31
     ts = np.geomspace(0.01, 0.15, 7)     # spacing: factor 1.57
-    grid = np.array([[float(r["score"](jnp.log(jnp.array([k, t])))) for t in ts] for k in ks])
-    i, j = np.unravel_index(np.argmin(grid), grid.shape)
-    # The gradient optimum is at least as good as the grid's best point, and
-    # within one grid spacing of it in both dimensions.
-    assert r["objective_N"] <= grid[i, j] * (1 + 1e-3)
-    assert ks[i] / 1.31 <= r["stiffness_N_per_m"] <= ks[i] * 1.31
-    assert ts[j] / 1.57 <= r["thickness_m"] <= ts[j] * 1.57
+    zs = [jnp.log(jnp.array([k, t])) for k in ks for t in ts]
+    peak = np.array([float(r["score"](z)) for z in zs])
+    fraction = np.array([float(r["deflection"](z)) for z in zs])
+    kept = fraction <= 0.5
+    assert kept.any() and (~kept).any()  # the constraint binds somewhere in the box
+    best = int(np.argmin(np.where(kept, peak, np.inf)))
+    assert r["peak_N"] <= peak[best] * (1 + 1e-3)
+    # and it binds at the design: the unconstrained grid optimum breaks it
+    assert not kept[int(np.argmin(peak))]
 
 
 def test_derivatives_on_a_thin_floor_run_at_the_peak_s_step():
@@ -125,10 +133,9 @@ def test_floor_design_refuses_bounds_no_step_resolves():
 
 
 def test_floor_design_gradient_against_central_differences():
-    """The objective's derivatives with respect to log stiffness and log
+    """The peak's derivatives with respect to log stiffness and log
     thickness (the latter through the floor's mass and damping) against
-    central differences, at an interior point where the deflection penalty
-    is active."""
+    central differences, at an interior point."""
     c = population.cohort(16, seed=2).assign(tissue_damping_N_s_per_m=500.0)
     r = population.floor_design(c, steps=0)
     z = jnp.log(jnp.array([6e4, 0.03]))
