@@ -133,11 +133,19 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
                       "t_end", PeakNotReachedWarning, stacklevel=2)
         for i in np.flatnonzero(~reached):
             flags.setdefault(int(i), []).append("peak not reached")
-    _validity_flags(flags, inputs, subjects, res, spring_law)
+    change = None
+    if not np.all(res.step_resolved):
+        rows = np.flatnonzero(~np.asarray(res.step_resolved))
+        change = np.zeros(len(res.step_resolved))
+        change[rows] = model.step_change(inputs, cfg, res, rows, protector=pads, t_end=t_end)
+    _validity_flags(flags, inputs, subjects, res, spring_law, change)
     quantiles = _quantiles(parameter_set or params.name, params, inputs, subjects, pads, cfg,
                            flags, progress) if uncertainty else None
     out = _frame.to_frame(frame, inputs, subjects, floors, flags, params, res)
     out = _with_risk(out, pad_names, res)
+    warnings_column = out.pop("warnings")
+    out["spring_law"], out["contact"] = spring_law.value, contact.value
+    out["warnings"] = warnings_column
     if quantiles is not None:
         warnings_column = out.pop("warnings")
         for q, row in zip(_posterior.QUANTILES, quantiles):
@@ -206,17 +214,22 @@ class AccuracyWarning(UserWarning):
     """Some subject's result may miss hipjax's stated accuracy (1e-3)."""
 
 
-def _validity_flags(flags, inputs, subjects, res, law=options.SPRING_LAW):
+def _validity_flags(flags, inputs, subjects, res, law=options.SPRING_LAW, change=None):
     """Per-row warnings where the result is outside what the model can vouch
-    for: an unresolved floor mode (accuracy), and states the model allows but
-    the body or the floor cannot reach (docs/limits.md)."""
+    for: an unresolved floor mode (accuracy, with `change`, the peak's change
+    when the step is doubled: model.step_change), and states the model allows
+    but the body or the floor cannot reach (docs/limits.md)."""
     unresolved = ~res.step_resolved
     if unresolved.any():
         rows = (np.flatnonzero(unresolved) + 1).tolist()
+        worst = "" if change is None else (
+            f" (the peak moves by up to {100 * float(np.max(change[unresolved])):.2g} % "
+            "when the step is doubled: its error is likely of that order)")
         warnings.warn(
             f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}: the floor is so light "
             f"that even a time step of {res.time_step_s.min():.2g} s does not resolve its "
-            "fast mode; the peak may be off by more than 0.1 %", AccuracyWarning, stacklevel=3)
+            f"fast mode; the peak may be off by more than 0.1 %{worst}", AccuracyWarning,
+            stacklevel=3)
     stt = np.asarray(inputs.thickness_m, float)
     rigid = np.asarray(subjects.floor_rigid, bool)
     t_f = np.asarray(subjects.floor_thickness_m, float)
@@ -224,7 +237,9 @@ def _validity_flags(flags, inputs, subjects, res, law=options.SPRING_LAW):
     d, deflection = res.max_compression_m, res.max_floor_deflection_m
     checks = [
         (unresolved, lambda i: f"floor fast mode not resolved at dt {res.time_step_s[i]:.2g} s: "
-                               "accuracy not guaranteed"),
+                               "accuracy not guaranteed" + ("" if change is None else
+                               f"; the peak moves by {100 * change[i]:.2g} % when the step "
+                               "is doubled")),
         (d > stt, lambda i: f"compression {1e3 * d[i]:.1f} mm exceeds the tissue thickness "
                             f"{1e3 * stt[i]:.1f} mm"),
         (~rigid & (deflection > t_f),

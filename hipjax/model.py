@@ -591,6 +591,28 @@ def levels_of(time_step_s, dt) -> np.ndarray:
     return np.round(np.log2(float(dt) / np.asarray(time_step_s, float))).astype(int)
 
 
+def step_change(inputs: ModelInputs, cfg: StepConfig, res: Results, rows, *, protector=None,
+                t_end=None) -> np.ndarray:
+    """|peak at twice the step / peak - 1| for `rows` (indices) of a batch
+    that simulate_batch ran as `res`: where no step the plan may take
+    resolves a light floor's fast mode (step_resolved False), the size of
+    the time step's effect on the peak, for the flag that reports it. It
+    estimates the error's order, not a bound."""
+    rows = np.asarray(rows, int)
+    sub = ModelInputs(*(np.asarray(x)[rows] for x in inputs))
+    pads = _as_protector(protector, inputs)
+    pads = None if pads is None else _protector.ProtectorInputs(
+        *(np.asarray(x)[rows] for x in pads))
+    level = np.maximum(levels_of(np.asarray(res.time_step_s)[rows], cfg.dt) - 1, 0)
+    coarse_plan = plan(sub, cfg._replace(trajectory=False), protector=pads, levels=level,
+                       t_end=t_end)
+    coarse = _run_groups(coarse_plan.groups,
+                         lambda chunk, g: kernel(chunk[0], g.cfg, chunk[1]), inputs=sub,
+                         protector=pads, chunk_size=None, devices=None, progress=False)
+    fine = np.asarray(res.peak_force_N, float)[rows]
+    return np.abs(np.asarray(coarse.peak_force_N, float) / fine - 1)
+
+
 def _planned_for_reach(inputs, protector, cfg, t_end, run_plan):
     """(results, the plan they ran at) for rows planned by the compressions
     their pads and tissues reach (see FIRST_REACH)."""

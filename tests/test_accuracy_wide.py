@@ -98,3 +98,29 @@ def test_unresolvable_floor_is_flagged():
     with pytest.warns(hipjax.api.AccuracyWarning, match="does not resolve"):
         out = hipjax.predict(frame, progress=False)
     assert "not resolved" in out.warnings[0]
+
+
+def test_unresolvable_floor_flag_gives_the_step_s_effect():
+    """The flag of an unresolved floor reports how far the peak moves when the
+    step is doubled. Reference: predict at twice the base step, whose finest
+    level is twice the default's (both end at MAX_LEVEL), a separate run
+    through the public path. Tolerance: the flag prints 2 significant digits."""
+    import re
+
+    import pandas as pd
+    import hipjax
+    from hipjax import model
+
+    frame = pd.DataFrame({"sex": ["F"], "height_m": [1.65], "mass_kg": [60.0],
+                          "floor": ["custom"], "floor_stiffness_N_per_m": [1e9],
+                          "floor_thickness_m": [1e-6], "floor_density_kg_per_m3": [1.0],
+                          "floor_damping_ratio": [1.0]})
+    with pytest.warns(hipjax.api.AccuracyWarning, match="when the step is doubled"):
+        fine = hipjax.predict(frame, progress=False)
+    with pytest.warns(hipjax.api.AccuracyWarning):
+        coarse = hipjax.predict(frame, dt=2 * model.DEFAULT_DT_S, progress=False)
+    assert fine.time_step_s[0] * 2 == pytest.approx(coarse.time_step_s[0], rel=1e-12)
+    printed = float(re.search(r"the peak moves by ([0-9.e+-]+) %", fine.warnings[0]).group(1))
+    expected = 100 * abs(coarse.peak_force_N[0] / fine.peak_force_N[0] - 1)
+    assert expected > 1  # the case is a real miss, not a rounding
+    assert printed == pytest.approx(expected, rel=0.05)
