@@ -12,11 +12,11 @@ thickness). The model the comparison ranks first ships as the parameter set
     python -m fitting.compare --data data [--work out/compare]
 
 --work keeps each model's results as it finishes (a rerun skips those done).
-Writes (into --data): model_comparison.csv, calibration_validation.csv
-(every model's held-out predictions), calibration_posterior.csv and
-calibration_checks.csv (the recommended model's), the recommended set's
-rows of parameters.csv and parameter_sets.csv, damping_<set>.csv and
-posterior_<set>.csv.
+Writes (into --data): model_comparison.csv, model_comparison_validation.csv
+(every model's held-out predictions), the recommended set's rows of
+parameters.csv and parameter_sets.csv, damping_<set>.csv and
+posterior_<set>.csv (its draws). `--report` prints the tables of what is
+in --work as Markdown, running nothing.
 """
 
 import argparse
@@ -298,6 +298,34 @@ def draws_table(cal, theta, saved, median):
                        "; damping and thickness factors relative to the set's medians")
 
 
+def markdown(table, val):
+    """The comparison as the Markdown tables of docs/calibration.md."""
+    def pct(x):
+        return f"{100 * x:.0f} %"
+
+    lines = ["| model | rank | elpd_loo (SE) | elpd diff (SE) | forces & stiffnesses | "
+             "secant stiffness | attenuation | thickness | velocity | 90 % coverage | "
+             "interval width / median | past thickness, jack-knife / video |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for _, r in table.iterrows():
+        def q(name, unit="%"):
+            key = f"loso_{name}_median"
+            if key not in r or pd.isna(r[key]):
+                return ""
+            return f"{r[key]:.1f} {unit} ({r[key + '_lau2022']:.1f})"
+        lines.append(
+            f"| {r['model']} | {int(r['rank']) + 1 if 'rank' in r else ''} | "
+            f"{r['elpd_loo']:.1f} ({r['elpd_loo_se']:.1f}) | "
+            f"{r.get('elpd_diff', 0):.1f} ({r.get('elpd_diff_se', 0):.1f}) | "
+            f"{r['loso_forces_stiffness_median_pct']:.1f} % "
+            f"({r['loso_forces_stiffness_median_pct_lau2022']:.1f}) | "
+            f"{q('secant_stiffness')} | {q('attenuation', 'pp')} | "
+            f"{q('soft_tissue_thickness')} | {q('impact_velocity')} | "
+            f"{pct(r['loso_coverage_90'])} | {r['loso_interval_width_ratio']:.2f} | "
+            f"{pct(r['past_thickness_jackknife'])} / {pct(r['past_thickness_video'])} |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m fitting.compare", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -310,8 +338,14 @@ def main(argv=None):
     parser.add_argument("--warmup", type=int, default=300)
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--no-ship", action="store_true", help="compare, ship nothing")
+    parser.add_argument("--report", action="store_true",
+                        help="print the comparison of --work as Markdown; run nothing")
     args = parser.parse_args(argv)
     folder, work = Path(args.data), Path(args.work)
+    if args.report:
+        table, val = comparison(work, MODELS)
+        print(markdown(table, val))
+        return 0
     targets = data.load_calibration_targets()
     models = [m for m in MODELS if args.models is None or model_name(*m) in args.models]
     for law, inputs in models:
@@ -320,7 +354,7 @@ def main(argv=None):
     io.write_csv(_provenance(table, "leave-one-study-out and PSIS-LOO"),
                  folder / "model_comparison.csv")
     io.write_csv(_provenance(val, "leave-one-study-out, posterior mode"),
-                 folder / "calibration_validation.csv")
+                 folder / "model_comparison_validation.csv")
     print(table.to_string(index=False), file=sys.stderr)
     if not args.no_ship and len(table):
         best = str(table["model"].iloc[0])

@@ -1,5 +1,6 @@
 """matplotlib figures. Each function draws on a new figure and returns it."""
 
+import matplotlib.ticker
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -113,6 +114,14 @@ def design_map(result, *, title="Protector design: expected fracture probability
             ms=12, label="gradient optimum", clip_on=False, zorder=4)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    # A margin around the grid, so that a marker on a bound is drawn whole.
+    ax.set_xlim(k.min() / 1.1, k.max() * 1.1)
+    ax.set_ylim(t_mm.min() / 1.06, t_mm.max() * 1.06)
+    plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(plain)
+        axis.set_minor_formatter(plain if axis is ax.yaxis else
+                                 matplotlib.ticker.NullFormatter())
     ax.set_xlabel("pad initial stiffness (kN/m)")
     ax.set_ylabel("pad thickness (mm)")
     ax.set_title(title)

@@ -147,3 +147,36 @@ def test_uncertainty_needs_draws():
 def test_workers_must_be_at_least_one(rigid):
     with pytest.raises(ValueError, match="workers 0 must be at least 1"):
         bayes.sample(rigid, chains=2, draws=1, warmup=1, workers=0)
+
+
+SAMPLER_SCRIPT = """
+import json, sys
+import numpy as np
+from hipjax import data
+from fitting import bayes
+
+if __name__ == "__main__":
+    t = data.load_calibration_targets()
+    cal = bayes.prepare(t[t["floor"] == "rigid"].iloc[:4])
+    runs = [bayes.sample(cal, chains=2, draws=10, warmup=10, workers=w) for w in (1, 2)]
+    print(json.dumps([bayes.theta_draws(r).tolist() for r in runs]))
+"""
+
+
+def test_two_processes_draw_what_one_draws(tmp_path):
+    """The multi-process sampler (spawned workers, one chain each) gives the
+    draws of the one-process run (each chain has its own key). Run in a child
+    process with a timeout, so that a hung pool fails the test instead of
+    hanging the suite. Tolerance 1e-8: one and two processes differ only in
+    how the chains are batched (vectorised against one at a time)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "sample.py"
+    script.write_text(SAMPLER_SCRIPT)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=420)
+    assert done.returncode == 0, done.stderr[-2000:]
+    one, two = (np.asarray(x) for x in json.loads(done.stdout.strip().splitlines()[-1]))
+    assert one.shape == two.shape == (20, 5)
+    assert np.allclose(one, two, rtol=0, atol=1e-8)

@@ -32,7 +32,7 @@ def add(sub, sets):
                    help="the catalogue protector whose other properties (plateau, load share, "
                    "mass, densification strain, damping) the pad keeps")
     c.add_pad_flags(e, "instead of --like's")
-    e.add_argument("--steps", type=c.number(1, 10_000, integer=True), default=40,
+    e.add_argument("--steps", type=c.number(1, 10_000, integer=True), default=80,
                    help="optimiser steps")
     e.add_argument("--grid", type=c.number(2, 50, integer=True), default=None,
                    help="also evaluate an N x N grid over the bounds (the check)")
