@@ -93,6 +93,16 @@ PLAN_FACTOR = 3.0
 # (softplus width 1e-5 m) keeps the log density differentiable everywhere.
 CALIBRATION_DT_S = 2e-4
 FINE_RELAX = 1
+# A law that bottoms out stiffens near the thickness, and the general
+# criterion holds the body's mode there to a period error of (w dt)^2 / 12
+# <= 1e-5 (model.BODY_FREQUENCY_STEPS): up to 32 times the nested law's steps.
+# The calibration runs those rows BODY_RELAX levels coarser (a period error
+# up to 16 times larger, under 2e-4), never coarser than the nested law's
+# plan: a gradient 3.4x cheaper. Against the general criterion's steps the
+# targets differ by at most 3.4e-4 (bottoming) and 6.1e-4 (power) relative
+# and 9e-3 pp at draws over the prior (`python benchmarks/bayes_laws.py`),
+# some 300 times below the likelihood's scales (sigma_model ~ 0.2).
+BODY_RELAX = 2
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -198,7 +208,8 @@ def centred(cal, theta):
     return dataclasses.replace(cal, plan=plan, centre=theta)
 
 
-def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=options.SPRING_LAW):
+def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=options.SPRING_LAW,
+          body_relax=None):
     """The plan of the calibration's subjects around `centre` (ModelInputs):
     it holds for stiffness and damping within PLAN_FACTOR of the centre's,
     with light floors fine_relax levels coarser than the general criterion,
@@ -213,8 +224,11 @@ def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=option
     corners = [centre] + [c for c, _ in cover]
     levels = np.max([model.levels_of(model.simulate_batch(c, cfg, progress=False).time_step_s,
                                      dt) for c in corners], axis=0)
-    return model.plan(centre, cfg, derivative="forward", cover=cover, relax=fine_relax,
-                      levels=levels)
+    nested = model.plan(centre, cfg._replace(spring_law=options.SPRING_LAW), derivative="forward",
+                        cover=cover, relax=fine_relax).level
+    body_relax = BODY_RELAX if body_relax is None else int(body_relax)
+    levels = np.maximum(levels - int(fine_relax) - body_relax, nested)
+    return model.plan(centre, cfg, derivative="forward", cover=cover, levels=levels)
 
 
 def _fine_level(level, fine_relax):

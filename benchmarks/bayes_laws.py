@@ -1,0 +1,69 @@
+"""The calibration's relaxed steps for the laws that bottom out, against the
+general criterion's, and what they save.
+
+    python benchmarks/bayes_laws.py
+
+For the bottoming and power laws with the inputs calibrated: the targets of
+data/calibration_targets.csv at theta = 0 and at four draws from half the
+prior SDs, planned with the body's mode held to the general criterion
+(BODY_RELAX = 0) and as the calibration plans it (fitting.bayes.BODY_RELAX);
+the largest relative difference of the forces, stiffnesses and inputs, the
+largest difference of the attenuations (pp), and the cost of one gradient of
+the predictions at each plan (median of 5, after compilation).
+"""
+
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hipjax import data
+from fitting import bayes
+
+
+def gradient_ms(cal):
+    f = bayes.predictor(cal)
+    g = jax.jit(jax.grad(lambda x: jnp.sum(jnp.log(jnp.abs(f(x)) + 1.0))))
+    x = jnp.zeros(len(cal.names))
+    g(x).block_until_ready()
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        g(x).block_until_ready()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def main():
+    targets = data.load_calibration_targets()
+    relaxed_levels = bayes.BODY_RELAX
+    print("| law | BODY_RELAX | steps (s) x rows | max relative | max pp | gradient (ms) |")
+    print("|---|---|---|---|---|---|")
+    for law in ("bottoming", "power"):
+        rng = np.random.default_rng(0)
+        values, thetas = {}, None
+        for relax in (0, relaxed_levels):
+            bayes.BODY_RELAX = relax
+            cal = bayes.prepare(targets, law=law, inputs=True)
+            if thetas is None:
+                sd = np.array([bayes.PRIOR_SD[n] for n in cal.names])
+                thetas = [np.zeros(len(sd))] + [0.5 * sd * rng.standard_normal(len(sd))
+                                                for _ in range(4)]
+            f = jax.jit(lambda th, cal=cal: bayes.predict(cal, th))
+            values[relax] = np.array([np.asarray(f(jnp.asarray(t))) for t in thetas])
+            groups = ", ".join(f"{g.cfg.dt:.3g} x {len(g.index)}" for g in cal.plan.groups)
+            if relax == 0:
+                print(f"| {law} | 0 | {groups} | | | {gradient_ms(cal):.1f} |", flush=True)
+            else:
+                a, b = values[0], values[relax]
+                rel = np.abs(b / a - 1)[:, cal.log_target].max()
+                pp = np.abs(b - a)[:, ~cal.log_target].max()
+                print(f"| {law} | {relax} | {groups} | {rel:.2g} | {pp:.2g} | "
+                      f"{gradient_ms(cal):.1f} |", flush=True)
+        bayes.BODY_RELAX = relaxed_levels
+
+
+if __name__ == "__main__":
+    main()
