@@ -178,6 +178,7 @@ def comparison(work, models):
                                            "energy_stiffness"))]
         row = {k: r[k] for k in ("model", "law", "inputs", "elpd_loo", "elpd_loo_se",
                                  "p_loo", "pareto_k_above_0.7")}
+        row["parameters"] = len(r["median"])
         if ranked is not None:
             row.update(rank=int(ranked.loc[r["model"], "rank"]),
                        elpd_diff=float(ranked.loc[r["model"], "elpd_diff"]),
@@ -200,7 +201,24 @@ def comparison(work, models):
     table = pd.DataFrame(rows)
     if "rank" in table:
         table = table.sort_values("rank").reset_index(drop=True)
+        table["recommended"] = table["model"] == recommended(table)
     return table, pd.concat(vals, ignore_index=True)
+
+
+# PSIS-LOO differences smaller than this many standard errors of the
+# difference (az.compare's dse) do not tell two models apart.
+DISTINCT_SE = 2.0
+
+
+def recommended(table):
+    """The model the comparison chooses: the first-ranked by elpd_loo, unless
+    models within DISTINCT_SE standard errors of its elpd are simpler; then
+    the simplest of those (fewest calibrated parameters; the better elpd
+    breaks a tie). The rule is set before any held-out error is looked at:
+    the leave-one-study-out columns are reported, not used to choose."""
+    close = table[table["elpd_diff"] <= DISTINCT_SE * table["elpd_diff_se"].fillna(0.0)]
+    close = close.sort_values(["parameters", "rank"])
+    return str(close["model"].iloc[0])
 
 
 def _provenance(frame, location="", note=""):
@@ -249,7 +267,7 @@ def ship(targets, work, name, folder, args):
     sets = sets[sets["parameter_set"] != SET_NAME]
     sets = pd.concat([sets, pd.DataFrame([{
         "parameter_set": SET_NAME, "spring_law": law, "contact": cal.contact,
-        "description": f"the model data/model_comparison.csv ranks first ({name}): "
+        "description": f"the model data/model_comparison.csv recommends ({name}): "
                        "posterior medians, draws in posterior_" + SET_NAME + ".csv",
         "source": SOURCE, "location": "posterior median", "doi": "", "obtained": "fitted"}])])
     io.write_csv(sets, folder / "parameter_sets.csv")
@@ -314,7 +332,8 @@ def markdown(table, val):
                 return ""
             return f"{r[key]:.1f} {unit} ({r[key + '_lau2022']:.1f})"
         lines.append(
-            f"| {r['model']} | {int(r['rank']) + 1 if 'rank' in r else ''} | "
+            f"| {r['model']}{' (recommended)' if r.get('recommended', False) else ''} | "
+            f"{int(r['rank']) + 1 if 'rank' in r else ''} | "
             f"{r['elpd_loo']:.1f} ({r['elpd_loo_se']:.1f}) | "
             f"{r.get('elpd_diff', 0):.1f} ({r.get('elpd_diff_se', 0):.1f}) | "
             f"{r['loso_forces_stiffness_median_pct']:.1f} % "
@@ -357,7 +376,7 @@ def main(argv=None):
                  folder / "model_comparison_validation.csv")
     print(table.to_string(index=False), file=sys.stderr)
     if not args.no_ship and len(table):
-        best = str(table["model"].iloc[0])
+        best = recommended(table) if "rank" in table else str(table["model"].iloc[0])
         print(f"shipping {best} as {SET_NAME}", file=sys.stderr)
         ship(targets, work, best, folder, args)
     return 0
