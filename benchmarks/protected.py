@@ -10,23 +10,10 @@ this process, so the machine's speed and load cancel to first order.
 """
 
 import argparse
-import statistics
-import time
 
 import hipjax
 from hipjax import population
-
-
-def timed(fn, repeats):
-    t0 = time.perf_counter()
-    fn()
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return first, statistics.median(times)
+from run import timed  # benchmarks/, this script's folder
 
 
 def main(argv=None):
@@ -44,7 +31,7 @@ def main(argv=None):
     print("|---|---|---|---|---|")
     base = None
     for protector, law in rows:
-        first, run = timed(lambda: hipjax.predict(
+        _, first, run = timed(lambda: hipjax.predict(
             frame, protector=None if protector == "none" else protector, spring_law=law,
             progress=False), args.repeats)
         base = run if base is None else base

@@ -316,7 +316,7 @@ def draws_table(cal, theta, saved, median):
                        "; damping and thickness factors relative to the set's medians")
 
 
-def markdown(table, val):
+def markdown(table):
     """The comparison as the Markdown tables of docs/calibration.md."""
     def pct(x):
         return f"{100 * x:.0f} %"
@@ -362,8 +362,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     folder, work = Path(args.data), Path(args.work)
     if args.report:
-        table, val = comparison(work, MODELS)
-        print(markdown(table, val))
+        table, _ = comparison(work, MODELS)
+        print(markdown(table))
         return 0
     targets = data.load_calibration_targets()
     models = [m for m in MODELS if args.models is None or model_name(*m) in args.models]
