@@ -53,7 +53,7 @@ def run(args):
         print("map: L-BFGS on the posterior's log density...", file=sys.stderr, flush=True)
         values, unconstrained = bayes.map_fit(cal)
         theta = np.array([float(values[n]) for n in cal.names])
-        sd = laplace_sd(cal, unconstrained)
+        sd, cov = laplace_cov(cal, unconstrained)
         lows, highs = theta - 1.96 * sd, theta + 1.96 * sd
         post, scales = None, {k: float(values[k]) for k in _SCALES if k in values}
     else:
@@ -63,10 +63,11 @@ def run(args):
         draws = bayes.theta_draws(post)
         theta = np.median(draws, axis=0)
         sd = draws.std(axis=0)
+        cov = np.atleast_2d(np.cov(draws, rowvar=False))
         lows, highs = np.quantile(draws, [0.025, 0.975], axis=0)
         scales = {k: float(np.median(post.flat(k))) for k in _SCALES if k in post.samples}
     fitted_set = bayes.parameter_set_at(cal, theta, f"{base.name}+fit")
-    identified, notes = _identified(cal, sd, post)
+    identified, notes = _identified(cal, sd, cov)
     fitted = _native(fitted_set, base, cal)
     table = pd.DataFrame({"parameter": list(cal.names), "fitted": theta, "low_95": lows,
                           "high_95": highs, "sd": sd,
@@ -116,13 +117,15 @@ def run(args):
 _SCALES = ("sigma_model", "sigma_attenuation", "sigma_input", "tau")
 
 
-def laplace_sd(cal, unconstrained, h=1e-4):
-    """The posterior sd of each parameter by the Laplace approximation at the
-    mode: the inverse Hessian of the negative log density in numpyro's
+def laplace_cov(cal, unconstrained, h=1e-4):
+    """The posterior sd of each parameter, and their covariance, by the
+    Laplace approximation at the mode: the inverse Hessian of the negative log density in numpyro's
     unconstrained space, the Hessian by central differences of its gradient
     (step 1e-4: truncation ~1e-8 of the curvature, rounding ~1e-12 / 1e-4);
     the physical parameters are unconstrained, so their sd is read off directly
-    (power_n1, positive, by its log: sd ~ value x sd of log)."""
+    (power_n1, positive, by its log: sd ~ value x sd of log). Returns (sd,
+    covariance) over cal.names (the others marginalised: the block of the
+    inverse Hessian)."""
     import jax
     from jax.flatten_util import ravel_pytree
     from numpyro.infer.util import potential_energy
@@ -139,28 +142,67 @@ def laplace_sd(cal, unconstrained, h=1e-4):
     hess = 0.5 * (hess + hess.T)
     try:
         cov = np.linalg.inv(hess)
-        diag = np.diag(cov)
     except np.linalg.LinAlgError:
-        diag = np.full(n, np.inf)
-    sd_flat = np.sqrt(np.where(diag > 0, diag, np.inf))
-    sd_tree = unravel(sd_flat)
-    out = []
+        cov = np.full((n, n), np.inf)
+    index = unravel(np.arange(n, dtype=float))
+    rows, scale = [], []
     for name in cal.names:
-        s = float(np.asarray(sd_tree[name]))
-        if name in bayes.HALF_NORMAL:  # numpyro's space is its log
-            s = s * float(np.exp(np.asarray(unconstrained[name])))
-        out.append(s)
-    return np.array(out)
+        rows.append(int(np.asarray(index[name]).ravel()[0]))
+        # numpyro's space for a half-normal is its log: d value = value d log.
+        scale.append(float(np.exp(np.asarray(unconstrained[name])))
+                     if name in bayes.HALF_NORMAL else 1.0)
+    scale = np.array(scale)
+    block = cov[np.ix_(rows, rows)] * np.outer(scale, scale)
+    diag = np.diag(block)
+    sd = np.sqrt(np.where(diag > 0, diag, np.inf))
+    return sd, block
 
 
-def _identified(cal, sd, post):
+def _identified(cal, sd, cov):
+    """(identified, warnings): a parameter whose spread is its prior's, or a
+    combination of them that the data leave as the prior has it."""
     notes = []
-    for name, s in zip(cal.names, sd):
-        prior = bayes.PRIOR_SD[name]
-        if not np.isfinite(s) or s >= PRIOR_LIKE * prior:
-            notes.append(f"{name}: its spread ({s:.3g}) is that of its prior ({prior:g}): the "
+    prior = np.array([bayes.PRIOR_SD[name] for name in cal.names])
+    for name, s, p in zip(cal.names, sd, prior):
+        if not np.isfinite(s) or s >= PRIOR_LIKE * p:
+            notes.append(f"{name}: its spread ({s:.3g}) is that of its prior ({p:g}): the "
                          "measurements do not identify it, the prior decides it")
+    flagged = {n.split(":")[0] for n in notes}
+    for names, ratio in prior_like_directions(cal.names, cov, prior):
+        if len(names) > 1 and not flagged & set(names):
+            notes.append(f"{names} trade off: along one combination of them the spread is "
+                         f"{ratio:.2f} of the prior's (the measurements fix a combination, not "
+                         "each; the prior decides the rest)")
     return not notes, notes
+
+
+# An eigenvector of the prior-scaled covariance loads a parameter when its
+# component exceeds this (a unit vector spread over up to ~11 parameters).
+LOADING = 0.3
+
+
+def prior_like_directions(names, cov, prior_sd, like=PRIOR_LIKE):
+    """The directions in parameter space along which the posterior is as wide
+    as the prior: the eigenvectors of D^-1 C D^-1 (C the posterior
+    covariance, D the prior sds; independent priors) whose eigenvalue, the
+    posterior-to-prior variance ratio along that direction, is at least
+    like^2 (the coordinatewise test's threshold, squared). A rank-deficient
+    likelihood Hessian (a combination the data do not touch) has ratio 1 there.
+    Returns [(names loading the direction, its sd ratio)]; a covariance that is
+    not finite is one such direction over every parameter."""
+    cov = np.asarray(cov, float)
+    prior_sd = np.asarray(prior_sd, float)
+    if not np.all(np.isfinite(cov)):
+        return [(list(names), float("inf"))]
+    scaled = cov / np.outer(prior_sd, prior_sd)
+    eig, vec = np.linalg.eigh(0.5 * (scaled + scaled.T))
+    out = []
+    for value, v in zip(eig[::-1], vec.T[::-1]):
+        if value < like**2:
+            break
+        out.append(([names[i] for i in np.flatnonzero(np.abs(v) > LOADING)],
+                    float(np.sqrt(value))))
+    return out
 
 
 def _native(fitted_set, base, cal):

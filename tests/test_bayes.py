@@ -180,3 +180,33 @@ def test_two_processes_draw_what_one_draws(tmp_path):
     one, two = (np.asarray(x) for x in json.loads(done.stdout.strip().splitlines()[-1]))
     assert one.shape == two.shape == (20, 5)
     assert np.allclose(one, two, rtol=0, atol=1e-8)
+
+
+def test_a_combination_the_data_leave_to_the_prior_is_not_identified():
+    # A linear-Gaussian posterior in closed form: priors N(0, 0.5^2) on two
+    # parameters, and measurements that fix only their sum (noise sd 0.01).
+    # Each alone has sd 0.5 / sqrt(2) = 0.35, under the coordinatewise test's
+    # 0.9 x 0.5, but along a - b the spread is the prior's (ratio 1): the fit
+    # must say identified: false and name both. With a second measurement of
+    # their difference, it is identified.
+    from types import SimpleNamespace
+
+    from fitting import cli_bayes
+
+    names = ("log_k_F", "dexp_F")
+    prior = np.array([bayes.PRIOR_SD[n] for n in names])
+    sum_only = np.array([[1.0, 1.0]])
+    both = np.array([[1.0, 1.0], [1.0, -1.0]])
+    cal = SimpleNamespace(names=names)
+    for design, want in ((sum_only, False), (both, True)):
+        precision = np.diag(1 / prior**2) + design.T @ design / 0.01**2
+        cov = np.linalg.inv(precision)
+        sd = np.sqrt(np.diag(cov))
+        assert np.all(sd < cli_bayes.PRIOR_LIKE * prior)
+        identified, notes = cli_bayes._identified(cal, sd, cov)
+        assert identified is want, notes
+        if not want:
+            assert len(notes) == 1 and "log_k_F" in notes[0] and "dexp_F" in notes[0]
+            (found, ratio), = cli_bayes.prior_like_directions(names, cov, prior)
+            # the direction a - b: precision 1 / 0.5^2 exactly, ratio 1 to rounding
+            assert ratio == pytest.approx(1.0, rel=1e-9)
