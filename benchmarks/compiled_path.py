@@ -5,7 +5,7 @@
 
 10,000 subjects of hipjax.synthetic.standing (catalogue floors), 2,000 fixed
 steps, exact spring, float64, on 2 CPU devices and on 1; median of --repeats.
-Works with trees from before model.simulate_batch (devices.simulate_chunked).
+Works with trees from before runner.simulate_batch (devices.simulate_chunked).
 """
 
 import argparse
@@ -19,7 +19,7 @@ devices.use_all_cores(2)
 import jax  # noqa: E402
 
 import hipjax  # noqa: E402,F401
-from hipjax import model  # noqa: E402
+from hipjax import runner  # noqa: E402
 
 from hipjax.synthetic import standing as cohort  # noqa: E402
 
@@ -30,13 +30,13 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
     inputs = cohort(10_000)
-    cfg = model.config(inputs, dt=5e-5, t_end=0.1, spring="exact")._replace(
+    cfg = runner.config(inputs, dt=5e-5, t_end=0.1, spring="exact")._replace(
         n_steps=2000, early_exit=False)
 
     def go(devs):
         if hasattr(devices, "simulate_chunked"):
             return devices.simulate_chunked(inputs, cfg, devices=devs, progress=False)
-        return model.simulate_batch(inputs, cfg, devices=devs, progress=False)
+        return runner.simulate_batch(inputs, cfg, devices=devs, progress=False)
 
     for devs in (jax.local_devices(), jax.local_devices()[:1]):
         go(devs)

@@ -22,7 +22,7 @@ from hipjax import reference  # noqa: E402
 from hipjax.synthetic import cases as random_subjects  # noqa: E402
 from hipjax.synthetic import floor_tuple  # noqa: E402
 from hipjax.synthetic import one as inputs  # noqa: E402
-from hipjax import model  # noqa: E402
+from hipjax import runner  # noqa: E402
 
 
 def batch_of(cases):
@@ -47,10 +47,10 @@ def main(argv=None):
              "|---|---|---|---|---|---|---|"]
 
     def row(dt, width, its, scheme="monolithic"):
-        cfg = model.config(batch, dt=dt, width_m=width if width else 1.0,
+        cfg = runner.config(batch, dt=dt, width_m=width if width else 1.0,
                            spring="exact" if width is None else "smooth",
                            scheme=scheme)._replace(newton_iterations=its)
-        res = model.kernel(batch, cfg)
+        res = runner.kernel(batch, cfg)
         err = np.abs(np.asarray(res.peak_force_N) / refs - 1)
         lines.append(f"| {dt:g} | {width if width else 'exact'} | {its} | {scheme} | "
                      f"{err.max():.2e} | {np.median(err):.2e} | {bool(np.all(res.peak_reached))} |")

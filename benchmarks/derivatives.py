@@ -18,7 +18,7 @@ from hipjax import reference  # noqa: E402
 from hipjax.synthetic import cases as random_subjects  # noqa: E402
 from hipjax.synthetic import floor_tuple  # noqa: E402
 from hipjax.synthetic import one as inputs  # noqa: E402
-from hipjax import model  # noqa: E402
+from hipjax import runner  # noqa: E402
 
 FIELDS = {"velocity_m_s": "v", "effective_mass_kg": "m", "stiffness_N_per_m": "k",
           "damping_N_s_per_m": "c", "thickness_m": "stt"}
@@ -44,8 +44,8 @@ def main(argv=None):
                 x = {"m": m, "v": v, "k": k, "stt": stt, "c": c}
                 p = jax.tree.map(lambda a: a[None], inputs(m, v, k, stt, c, t3,
                                                           floor=floor_tuple(floor)))
-                cfg = model.config(p, dt=dt, spring="exact")._replace(refine_peak=refine)
-                res = model.simulate_batch(p, cfg, gradients=tuple(FIELDS), progress=False)
+                cfg = runner.config(p, dt=dt, spring="exact")._replace(refine_peak=refine)
+                res = runner.simulate_batch(p, cfg, gradients=tuple(FIELDS), progress=False)
                 ref = reference_peak(x, t3, floor)
                 value.append(abs(res.peak_force_N[0] / ref - 1))
                 for j, (field, key) in enumerate(FIELDS.items()):

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from hipjax import model
+from hipjax import runner
 from hipjax.reference import protected_row as reference_row
 from hipjax.synthetic import pads as _pads
 from hipjax.synthetic import past_range as random_batch
@@ -20,9 +20,9 @@ from hipjax.synthetic import past_range as random_batch
 def errors(n, seed, thin, thick):
     p = random_batch(n, seed=seed)
     pads = _pads(n, seed, thin, thick)
-    cfg = model.config(p, spring="exact", protector=pads)
+    cfg = runner.config(p, spring="exact", protector=pads)
     t0 = time.perf_counter()
-    res = model.simulate_batch(p, cfg, protector=pads, progress=False)
+    res = runner.simulate_batch(p, cfg, protector=pads, progress=False)
     wall = time.perf_counter() - t0
     err = np.empty(n)
     for i in range(n):
@@ -41,7 +41,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|")
     for label, thin, thick in (("5-30 mm", 0.005, 0.03), ("5-6 mm", 0.005, 0.006)):
         err, res, wall = errors(args.n, args.seed, thin, thick)
-        steps = np.mean(model.DEFAULT_DT_S / res.time_step_s)
+        steps = np.mean(runner.DEFAULT_DT_S / res.time_step_s)
         ok = ~res.protector_bottomed_out
         print(f"| {label} | {args.n} | {err.max():.2g} | {np.median(err):.2g} | "
               f"{err[ok].max():.2g} | {int(np.sum(err > 1e-3))} | "

@@ -28,11 +28,11 @@ import numpy as np  # noqa: E402
 
 import hipjax  # noqa: E402,F401  (float64 on)
 import baselines  # noqa: E402  (benchmarks/, this script's folder)
-from hipjax import model, reference  # noqa: E402
+from hipjax import runner, reference  # noqa: E402
 from hipjax.synthetic import standing as cohort  # noqa: E402
 from hipjax.records import ModelInputs  # noqa: E402
 
-GRADIENT_10 = model.GRADIENT_FIELDS + ("threshold_1", "threshold_2", "stage2_factor",
+GRADIENT_10 = runner.GRADIENT_FIELDS + ("threshold_1", "threshold_2", "stage2_factor",
                                        "stage3_factor")
 
 
@@ -64,7 +64,7 @@ def main(argv=None):
     all_dev = jax.local_devices()
     one_dev = all_dev[:1]
     sizes = [1, 100] if args.quick else [1, 100, 10_000] + ([1_000_000] if args.full else [])
-    dt = model.DEFAULT_DT_S
+    dt = runner.DEFAULT_DT_S
     t_end = 0.1
     n_steps = int(round(t_end / dt))
     lines = []
@@ -81,7 +81,7 @@ def main(argv=None):
         f"{' '.join(argv if argv is not None else sys.argv[1:])}`\n")
 
     def chunked(inputs, cfg, devs):
-        return model.simulate_batch(inputs, cfg, devices=devs, progress=False)
+        return runner.simulate_batch(inputs, cfg, devices=devs, progress=False)
 
     c = types.SimpleNamespace(args=args, say=say, dt=dt, t_end=t_end, n_steps=n_steps,
                               sizes=sizes, all_dev=all_dev, one_dev=one_dev, chunked=chunked,
@@ -102,7 +102,7 @@ def _compiled_path(c):
     args, say, dt, t_end, n_steps = c.args, c.say, c.dt, c.t_end, c.n_steps
     all_dev, one_dev, chunked, configs = c.all_dev, c.one_dev, c.chunked, c.configs
     sizes = c.sizes
-    say("## hipjax: predict's compiled path (hipjax.model.simulate_batch)\n")
+    say("## hipjax: predict's compiled path (hipjax.runner.simulate_batch)\n")
     say("Chunks of 2,048 (float64) or 4,096 (float32) subjects per device, sharded over the "
         "devices; all five floors mixed in every batch.\n")
     say("| N | devices | dtype | spring | compile+first run (s) | run (s) | subject-steps/s |")
@@ -112,9 +112,9 @@ def _compiled_path(c):
         for dtype, spring in configs:
             if n >= 1_000_000 and spring == "smooth" and dtype == "float32":
                 continue
-            inputs = model.cast(cohort(n), jnp.float64 if dtype == "float64" else jnp.float32)
+            inputs = runner.cast(cohort(n), jnp.float64 if dtype == "float64" else jnp.float32)
             # Fixed length (no early exit): every subject takes all n_steps steps.
-            cfg = model.config(inputs, dt=dt, t_end=t_end, spring=spring)._replace(
+            cfg = runner.config(inputs, dt=dt, t_end=t_end, spring=spring)._replace(
                 n_steps=n_steps, early_exit=False)
             for devs in ([all_dev, one_dev] if n == 10_000 and len(all_dev) > 1 else [all_dev]):
                 res, first, run = timed(lambda: chunked(inputs, cfg, devs), args.repeats)
@@ -144,7 +144,7 @@ def _predict_end_to_end(c):
             floor=np.array(["rigid", "firm", "semifirm", "semisoft", "soft"])[np.arange(n) % 5])
         for dtype in ("float64", "float32"):
             inputs, *_ = hipjax.prepare(frame)
-            steps = model.config(inputs).n_steps
+            steps = runner.config(inputs).n_steps
             _, first, run = timed(lambda: hipjax.predict(frame, dtype=dtype, progress=False),
                                   args.repeats)
             say(f"| {n:,} | {len(all_dev)} | {dtype} | {steps} | {first:.2f} | {run:.3f} | "
@@ -159,10 +159,10 @@ def _compile_time(c):
     say("| dtype | spring | trace+lower (s) | compile (s) |")
     say("|---|---|---|---|")
     for dtype, spring in configs[:2]:
-        inputs = model.cast(cohort(devices.default_chunk(np.float64), seed=9), jnp.float64)
-        cfg = model.config(inputs, dt=dt, t_end=t_end * 1.01, spring=spring)  # fresh shape
+        inputs = runner.cast(cohort(devices.default_chunk(np.float64), seed=9), jnp.float64)
+        cfg = runner.config(inputs, dt=dt, t_end=t_end * 1.01, spring=spring)  # fresh shape
         t0 = time.perf_counter()
-        lowered = model._batched.lower(inputs, cfg, None)
+        lowered = runner._batched.lower(inputs, cfg, None)
         t1 = time.perf_counter()
         lowered.compile()
         say(f"| {dtype} | {spring} | {t1 - t0:.2f} | {time.perf_counter() - t1:.2f} |")
@@ -180,7 +180,7 @@ def _against_other_methods(c):
                                           sub.stiffness_N_per_m[i], sub.thickness_m[i],
                                           sub.damping_N_s_per_m[i], 2.74)[0]
                      for i in range(n_acc)])
-    cfg = model.config(sub, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
+    cfg = runner.config(sub, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
     err_hip = np.max(np.abs(chunked(sub, cfg, one_dev).peak_force_N / refs - 1))
     n_ref = 100 if args.quick else 10_000
     per = {k: hip[(n_ref, "float64", "exact", k)][0] / n_ref
@@ -202,7 +202,7 @@ def _against_other_methods(c):
     peaks_np = baselines.numpy_newmark(*a[:5], a[8], a[9], a[10], a[11], a[12], dt=dt,
                                        n_steps=n_steps)
     t_np = (time.perf_counter() - t0) / n_ref
-    cfg_big = model.config(big, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
+    cfg_big = runner.config(big, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
     peaks_j = chunked(big, cfg_big, all_dev).peak_force_N
     row(f"NumPy vectorised over {n_ref:,} subjects, loop over steps (same scheme)", t_np,
         f"agrees with hipjax to {np.max(np.abs(peaks_np / peaks_j - 1)):.1e}")
@@ -249,7 +249,7 @@ def _gradients(c):
         "pass)\n")
     n_g = 100 if args.quick else 10_000
     g_in = cohort(n_g, seed=3)
-    cfg_g = model.config(g_in, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
+    cfg_g = runner.config(g_in, dt=dt, t_end=t_end, spring="exact")._replace(n_steps=n_steps)
     _, _, t_fwd = timed(lambda: chunked(g_in, cfg_g, all_dev), args.repeats)
     chunk_in = ModelInputs(*(x[: devices.default_chunk(np.float64)] for x in g_in))
     say(f"forward pass, N = {n_g:,}: {t_fwd:.3f} s. Memory: XLA's temporary buffers for one "
@@ -262,16 +262,16 @@ def _gradients(c):
     def temp_mb(fn, *xs):
         return fn.lower(*xs).compile().memory_analysis().temp_size_in_bytes / 1e6
 
-    mem_fwd = [temp_mb(model._batched, chunk_in, cfg_g._replace(n_steps=k), None)
+    mem_fwd = [temp_mb(runner._batched, chunk_in, cfg_g._replace(n_steps=k), None)
                for k in (n_steps, 2 * n_steps)]
     say(f"| none (forward pass) | 0 | {t_fwd:.3f} | 1 | {mem_fwd[0]:.1f} | {mem_fwd[1]:.1f} |")
     for fields in (GRADIENT_10[:4], GRADIENT_10):
         for mode in ("forward", "reverse"):
-            _, _, t_g = timed(lambda: model.batch_gradients(
+            _, _, t_g = timed(lambda: runner.batch_gradients(
                 g_in, cfg_g, fields, mode=mode, devices=all_dev, progress=False), args.repeats)
             theta = jnp.stack([getattr(chunk_in, f) for f in fields], axis=-1)
-            mem = [temp_mb(model._batched_gradient, theta, chunk_in, None,
-                           model.gradient_config(cfg_g._replace(n_steps=k), mode), fields,
+            mem = [temp_mb(runner._batched_gradient, theta, chunk_in, None,
+                           runner.gradient_config(cfg_g._replace(n_steps=k), mode), fields,
                            mode)
                    for k in (n_steps, 2 * n_steps)]
             say(f"| {mode} mode | {len(fields)} | {t_g:.3f} | {t_g / t_fwd:.1f} | "

@@ -112,9 +112,9 @@ def main(argv=None):
     ap.add_argument("--no-step-levels", action="store_true")
     args = ap.parse_args(argv)
     if args.no_step_levels:
-        from hipjax import model
+        from hipjax import runner
 
-        model.MAX_LEVEL = 0
+        runner.MAX_LEVEL = 0
     if args.compare:
         return compare(*args.paths)
     snapshot(args.paths[0])

@@ -16,7 +16,7 @@ import numpy as np
 
 import hipjax  # noqa: E402,F401
 from hipjax import reference, synthetic  # noqa: E402
-from hipjax import model  # noqa: E402
+from hipjax import runner  # noqa: E402
 
 
 def references(q, window):
@@ -37,7 +37,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=5)
     args = ap.parse_args(argv)
     p = synthetic.wide(args.n, args.seed)
-    cfg = model.config(p, spring="exact")
+    cfg = runner.config(p, spring="exact")
     window = cfg.n_steps * cfg.dt
     t0 = time.perf_counter()
     ref = references(jax.tree.map(np.asarray, p), window)
@@ -46,11 +46,11 @@ def main(argv=None):
     print("| spring | time step | max error | median | rows > 1e-3, unflagged | flagged |")
     print("|---|---|---|---|---|---|")
     for spring in ("exact", "smooth"):
-        c = model.config(p, spring=spring)
-        plain = np.asarray(model.kernel(p, c).peak_force_N)
-        model.simulate_batch(p, c, progress=False)  # compile
+        c = runner.config(p, spring=spring)
+        plain = np.asarray(runner.kernel(p, c).peak_force_N)
+        runner.simulate_batch(p, c, progress=False)  # compile
         t0 = time.perf_counter()
-        res = model.simulate_batch(p, c, progress=False)
+        res = runner.simulate_batch(p, c, progress=False)
         seconds = time.perf_counter() - t0
         for name, value, flagged in ((f"{c.dt:g} s for all", plain, np.zeros(args.n, bool)),
                                      ("per subject (default)", res.peak_force_N,

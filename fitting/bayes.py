@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 import hipjax
-from hipjax import model, options, tissue
+from hipjax import runner, options, tissue
 
 from fitting import observe
 
@@ -76,7 +76,7 @@ def parameter_names(law=options.SPRING_LAW, inputs=False):
     law = options.parse(options.SpringLaw, law, "spring_law").value
     return PHYSICAL + LAW_PARAMETERS[law] + (INPUT_PARAMETERS if inputs else ())
 PIVOT_BMI = 25.0
-# The plan (model.plan) is made once, for stiffness and damping up to
+# The plan (runner.plan) is made once, for stiffness and damping up to
 # PLAN_FACTOR times (and down to 1/PLAN_FACTOR of) those of its centre, more
 # than 2 prior SDs either way: the end time of the softest, the step of the
 # stiffest; draws outside are flagged (plan_check). The centre is the base set
@@ -85,7 +85,7 @@ PIVOT_BMI = 25.0
 PLAN_FACTOR = 3.0
 # The calibration's time steps: 2e-4 s, and for the subjects whose light
 # floors need a finer one, FINE_RELAX levels (factors of 2) coarser than the
-# general criterion (model.step_levels) asks for. Against steps four times
+# general criterion (runner.step_levels) asks for. Against steps four times
 # finer with no relaxation, the targets differ by at most 7e-5 relative
 # (forces, stiffnesses) and 5e-4 pp (attenuations) at the MAP fit's plan over
 # the prior and at the sampler's plan over the posterior (benchmarks/bayes.py),
@@ -95,7 +95,7 @@ CALIBRATION_DT_S = 2e-4
 FINE_RELAX = 1
 # A law that bottoms out stiffens near the thickness, and the general
 # criterion holds the body's mode there to a period error of (w dt)^2 / 12
-# <= 1e-5 (model.BODY_FREQUENCY_STEPS): up to 32 times the nested law's steps.
+# <= 1e-5 (runner.BODY_FREQUENCY_STEPS): up to 32 times the nested law's steps.
 # The calibration runs those rows BODY_RELAX levels coarser (a period error
 # up to 16 times larger, under 2e-4), never coarser than the nested law's
 # plan: a gradient 3.4x cheaper. Against the general criterion's steps the
@@ -115,7 +115,7 @@ class Calibration:
     inputs: object          # ModelInputs of design.subjects under params
     sex: np.ndarray         # 0 F, 1 M per simulated subject
     log_bmi_ratio: np.ndarray
-    plan: object            # model.Plan of the simulated subjects
+    plan: object            # runner.Plan of the simulated subjects
     study: np.ndarray       # study index of each target
     studies: tuple
     log_target: np.ndarray  # bool per target: likelihood on a log scale
@@ -217,18 +217,18 @@ def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=option
     out is planned at the steps simulate_batch chooses for the compressions
     the centre and its stiffest and softest corners reach (at the centre's
     bottoming steepness: draws much steeper are flagged by plan_check)."""
-    cfg = model.config(centre, dt=dt, spring="smooth", contact=contact, spring_law=law)
-    cover = model.within(centre, PLAN_FACTOR)
+    cfg = runner.config(centre, dt=dt, spring="smooth", contact=contact, spring_law=law)
+    cover = runner.within(centre, PLAN_FACTOR)
     if not tissue.bottoms_out(law):
-        return model.plan(centre, cfg, derivative="forward", cover=cover, relax=fine_relax)
+        return runner.plan(centre, cfg, derivative="forward", cover=cover, relax=fine_relax)
     corners = [centre] + [c for c, _ in cover]
-    levels = np.max([model.levels_of(model.simulate_batch(c, cfg, progress=False).time_step_s,
+    levels = np.max([runner.levels_of(runner.simulate_batch(c, cfg, progress=False).time_step_s,
                                      dt) for c in corners], axis=0)
-    nested = model.plan(centre, cfg._replace(spring_law=options.SPRING_LAW), derivative="forward",
+    nested = runner.plan(centre, cfg._replace(spring_law=options.SPRING_LAW), derivative="forward",
                         cover=cover, relax=fine_relax).level
     body_relax = BODY_RELAX if body_relax is None else int(body_relax)
     levels = np.maximum(levels - int(fine_relax) - body_relax, nested)
-    return model.plan(centre, cfg, derivative="forward", cover=cover, levels=levels)
+    return runner.plan(centre, cfg, derivative="forward", cover=cover, levels=levels)
 
 
 def _fine_level(level, fine_relax):
@@ -292,7 +292,7 @@ def _run(cal, factors):
     if cal.plan is None:
         return fill
     p = _scaled(cal, cal.inputs, factors)
-    res = model.run(cal.plan, _subset(p, cal.simulated))
+    res = runner.run(cal.plan, _subset(p, cal.simulated))
     out = (res.peak_force_N, res.max_compression_m, res.time_to_peak_s, res.peak_reached)
     if cal.simulated is None:
         return out
@@ -598,9 +598,9 @@ def plan_check(cal, theta, *, n=200):
     planned = cal.plan.time_step_s
     covered = []
     for t, c in zip(theta, comp):
-        level, _ = model.step_levels(_subset(scaled_inputs(cal, t), cal.simulated),
+        level, _ = runner.step_levels(_subset(scaled_inputs(cal, t), cal.simulated),
                                      cal.plan.dt, law=cal.law,
-                                     tissue_reach_m=model.REACH_MARGIN * _subset(c, cal.simulated))
+                                     tissue_reach_m=runner.REACH_MARGIN * _subset(c, cal.simulated))
         step = cal.plan.dt / 2.0 ** _fine_level(level, cal.fine_relax)
         covered.append(bool(np.all(step >= planned * (1 - 1e-12))))
     return float(np.mean(reached.all(axis=1))), float(np.mean(covered))

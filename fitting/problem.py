@@ -16,7 +16,7 @@ import numpy as np
 import optax
 
 import hipjax
-from hipjax import model, options, tissue
+from hipjax import runner, options, tissue
 from hipjax.subjects import Subjects, resolve
 
 from fitting import spec as _spec
@@ -77,7 +77,7 @@ class Problem:
     functions of a Problem (fitting.optimize) compile once per problem and
     run again for `problem.with_targets(new)`. The simulation runs with the
     smooth spring (hipjax.options.SPRING_FOR_GRADIENTS) at dt (default
-    model.DEFAULT_DT_S), planned once (model.plan) for the start values with
+    runner.DEFAULT_DT_S), planned once (runner.plan) for the start values with
     stiffness and damping anywhere within PLAN_FACTOR of them: the end time
     of the softest, the step of the stiffest (cases on light floors run at
     dt / 2**level, as in hipjax.predict); `unresolved(z)` names the cases a
@@ -98,7 +98,7 @@ class Problem:
         allowed = CASE_COLUMNS + (target_column,)
         inputs, subjects, _, _, _ = hipjax.prepare(cases, parameter_set=params,
                                                    source="cases", allowed=allowed)
-        cfg = model.config(inputs, dt=dt, spring=options.SPRING_FOR_GRADIENTS,
+        cfg = runner.config(inputs, dt=dt, spring=options.SPRING_FOR_GRADIENTS,
                            spring_law=spring_law)
         names = tuple(s.name for s in specs)
         z0 = jnp.array([float(s.to_z(s.initial)) for s in specs])
@@ -108,8 +108,8 @@ class Problem:
         # Parameters move the peak time and the floors' fast modes: a plan
         # that holds around the start (the loss is differentiated in reverse
         # mode: fixed-length scans).
-        plan = model.plan(start, cfg, derivative="reverse",
-                          cover=model.within(start, PLAN_FACTOR))
+        plan = runner.plan(start, cfg, derivative="reverse",
+                          cover=runner.within(start, PLAN_FACTOR))
         fixed = _Fixed(
             cases=cases, params=params, specs=specs, names=names,
             loss_kind=loss, huber_delta=huber_delta, subjects=subjects, cfg=cfg,
@@ -176,13 +176,13 @@ class Problem:
         peaks at z are not to the simulator's accuracy: build the Problem
         with start values nearer z, or a smaller dt)."""
         inputs = resolve(self.subjects, self.params_at(np.asarray(z)))
-        need, _ = model.step_levels(inputs, self.cfg.dt, law=self.cfg.spring_law)
+        need, _ = runner.step_levels(inputs, self.cfg.dt, law=self.cfg.spring_law)
         return np.flatnonzero(need > self.step_levels)
 
     def simulate(self, z):
         """Results of every case at z (traceable): one compiled scan per time
         step of the plan, the cases back in their order."""
-        return model.run(self._fixed.plan, resolve(self.subjects, self.params_at(z)))
+        return runner.run(self._fixed.plan, resolve(self.subjects, self.params_at(z)))
 
     def peaks(self, z):
         return self.simulate(z).peak_force_N

@@ -35,7 +35,7 @@ import numpy as np
 import optax
 import pandas as pd
 
-from hipjax import data, model, protector, rig
+from hipjax import data, runner, protector, rig
 
 PROTECTORS = ("Safehip Soft", "Safehip Classic", "Hipsaver")
 TYPES = {"Safehip Soft": "soft", "Safehip Classic": "shell", "Hipsaver": "soft"}
@@ -115,8 +115,8 @@ class Problem:
         nv = self.velocities.size
         self.inputs = rig.inputs(self.rig, 3 * nv, np.tile(self.velocities, 3))
         bare = rig.inputs(self.rig, nv, self.velocities)
-        bare_cfg = model.config(bare, spring="exact")
-        self.bare_peak = jnp.asarray(model.simulate_batch(bare, bare_cfg, progress=False)
+        bare_cfg = runner.config(bare, spring="exact")
+        self.bare_peak = jnp.asarray(runner.simulate_batch(bare, bare_cfg, progress=False)
                                      .peak_force_N)
         self.dt = dt
 
@@ -126,15 +126,15 @@ class Problem:
         pad's mode up to the compression it reaches); reverse mode."""
         pp = pads(np.asarray(z), self.velocities.size)
         pp = protector.ProtectorInputs(*(np.asarray(x) for x in pp))
-        cfg = model.config(self.inputs, spring="exact", protector=pp)
-        res = model.simulate_batch(self.inputs, cfg, protector=pp, progress=False)
-        return model.plan(self.inputs, cfg, protector=pp, derivative="reverse",
-                          levels=model.levels_of(res.time_step_s, cfg.dt) + int(finer))
+        cfg = runner.config(self.inputs, spring="exact", protector=pp)
+        res = runner.simulate_batch(self.inputs, cfg, protector=pp, progress=False)
+        return runner.plan(self.inputs, cfg, protector=pp, derivative="reverse",
+                          levels=runner.levels_of(res.time_step_s, cfg.dt) + int(finer))
 
     def attenuation(self, z, plan):
         """(3, n_velocities) attenuation in percent."""
         nv = self.velocities.size
-        out = model.run(plan, self.inputs, pads(z, nv))
+        out = runner.run(plan, self.inputs, pads(z, nv))
         peak = out.peak_force_N.reshape(3, nv)
         return 100.0 * (1.0 - peak / self.bare_peak[None, :])
 

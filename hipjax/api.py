@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 
 from hipjax import frame as _frame
-from hipjax import model, params as _params, posterior as _posterior, risk as _risk
+from hipjax import runner, params as _params, posterior as _posterior, risk as _risk
 from hipjax import options, tissue
 from hipjax.subjects import Subjects, resolve
 
@@ -54,7 +54,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
             model.
 
     Other arguments (keyword only):
-        dt: time step in s (default hipjax.model.DEFAULT_DT_S).
+        dt: time step in s (default hipjax.runner.DEFAULT_DT_S).
         scheme: "monolithic" (default) or "partitioned" (the paper's order).
         dtype: "float64" (default) or "float32".
         gradients: add d_peak_d_<name> columns (exact, forward-mode autodiff of
@@ -63,7 +63,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
         parameter_set: a name from data/parameters.csv or a ParameterSet.
         t_end: end time in s (default: from a bound past maximum compression).
         spring: "exact" (piecewise, the paper's law; default) or "smooth"
-            (softplus of width hipjax.model.DEFAULT_WIDTH_M, for gradient-based
+            (softplus of width hipjax.runner.DEFAULT_WIDTH_M, for gradient-based
             fitting: derivatives with respect to thickness and thresholds exist
             everywhere, not only almost everywhere). The two agree to about
             1e-6 relative at the default width (convergence study in the
@@ -108,23 +108,23 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     inputs, subjects, floors, flags, params = prepare(
         frame, parameter_set=parameter_set, source=source, allowed=allowed_columns)
     spring_law, contact = laws(params, spring_law, contact)
-    inputs = model.cast(inputs, _dtype(dtype))
+    inputs = runner.cast(inputs, _dtype(dtype))
     pads, pad_names = _frame.to_protectors(frame, source=source, default=protector or "none")
     pads = pads if pads.present.any() else None
-    cfg = model.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
+    cfg = runner.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
                        spring_law=spring_law, protector=pads, contact=contact,
                        trajectory=trajectory)
-    fields = model.GRADIENT_FIELDS if gradients else ()
-    res = model.simulate_batch(inputs, cfg, protector=pads, progress=progress, t_end=t_end)
+    fields = runner.GRADIENT_FIELDS if gradients else ()
+    res = runner.simulate_batch(inputs, cfg, protector=pads, progress=progress, t_end=t_end)
     if t_end is None and not bool(np.all(res.peak_reached)):
         # The end-time bound came too soon for some row: run the batch to
         # twice its end (a row's results do not depend on its batch).
         t_end = 2.0 * cfg.n_steps * cfg.dt
-        res = model.simulate_batch(inputs, cfg, protector=pads, progress=progress, t_end=t_end)
+        res = runner.simulate_batch(inputs, cfg, protector=pads, progress=progress, t_end=t_end)
     if fields:
-        res = res._replace(gradients=model.batch_gradients(
+        res = res._replace(gradients=runner.batch_gradients(
             inputs, cfg._replace(trajectory=False), fields, protector=pads,
-            levels=model.levels_of(res.time_step_s, cfg.dt), progress=progress, t_end=t_end))
+            levels=runner.levels_of(res.time_step_s, cfg.dt), progress=progress, t_end=t_end))
     reached = res.peak_reached
     if not reached.all():
         rows = (np.flatnonzero(~reached) + 1).tolist()
@@ -137,7 +137,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     if not np.all(res.step_resolved):
         rows = np.flatnonzero(~np.asarray(res.step_resolved))
         change = np.zeros(len(res.step_resolved))
-        change[rows] = model.step_change(inputs, cfg, res, rows, protector=pads, t_end=t_end)
+        change[rows] = runner.step_change(inputs, cfg, res, rows, protector=pads, t_end=t_end)
     _validity_flags(flags, inputs, subjects, res, spring_law, change)
     quantiles = _quantiles(parameter_set or params.name, params, inputs, subjects, pads, cfg,
                            flags, progress) if uncertainty else None
@@ -187,9 +187,9 @@ def _quantiles(parameter_set, params, inputs, subjects, pads, cfg, flags, progre
     tiled = _posterior.moved_inputs(draws, tiled, subjects, n_draws)
     tiled_pads = None if pads is None else jax.tree_util.tree_map(tile, pads)
     # Softer draws peak later: the end of the latest draw.
-    draw_cfg = model.config(tiled, dt=cfg.dt, protector=tiled_pads)
+    draw_cfg = runner.config(tiled, dt=cfg.dt, protector=tiled_pads)
     draw_cfg = cfg._replace(trajectory=False, n_steps=max(cfg.n_steps, draw_cfg.n_steps))
-    res = model.simulate_batch(tiled, draw_cfg, protector=tiled_pads, progress=progress)
+    res = runner.simulate_batch(tiled, draw_cfg, protector=tiled_pads, progress=progress)
     peaks = np.asarray(res.peak_force_N, float).reshape(n_draws, n)
     doubtful = ~(np.asarray(res.peak_reached) & np.asarray(res.step_resolved))
     for i in np.flatnonzero(doubtful.reshape(n_draws, n).any(axis=0)):
@@ -217,7 +217,7 @@ class AccuracyWarning(UserWarning):
 def _validity_flags(flags, inputs, subjects, res, law=options.SPRING_LAW, change=None):
     """Per-row warnings where the result is outside what the model can vouch
     for: an unresolved floor mode (accuracy, with `change`, the peak's change
-    when the step is doubled: model.step_change), and states the model allows
+    when the step is doubled: runner.step_change), and states the model allows
     but the body or the floor cannot reach (docs/limits.md)."""
     unresolved = ~res.step_resolved
     if unresolved.any():

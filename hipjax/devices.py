@@ -1,7 +1,7 @@
 """Large batches: fixed-size chunks (memory independent of the cohort size,
 one compilation), each sharded over all local devices along the subject axis.
 Generic: map_chunked applies any function of a ModelInputs chunk; what runs
-(and how a batch is grouped) is hipjax.model's business.
+(and how a batch is grouped) is hipjax.runner's business.
 
 On CPU, several devices come from
     XLA_FLAGS=--xla_force_host_platform_device_count=N

@@ -23,7 +23,7 @@ RANGES = {
     "velocity_m_s": (0.0, 10.0, True),
     "effective_mass_kg": (0.0, 300.0, True),
     # Springs below 100 N/m make an impact last minutes: beyond the run budget
-    # (model.MAX_STEPS_PER_SUBJECT) for any body; the budget check refuses
+    # (runner.MAX_STEPS_PER_SUBJECT) for any body; the budget check refuses
     # what these ranges still let through, naming the input.
     "floor_stiffness_N_per_m": (100.0, 1e9, False),
     "floor_thickness_m": (0.0, 1.0, True),
@@ -355,7 +355,7 @@ def _check_tissue(subjects, bmi, params, source):
 
 
 # The columns d_peak_d_<name> of predict(gradients=True), one per entry of
-# hipjax.model.GRADIENT_FIELDS, in that order.
+# hipjax.runner.GRADIENT_FIELDS, in that order.
 GRADIENT_COLUMNS = ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
                     "tissue_damping_N_s_per_m", "tissue_thickness_m",
                     "floor_stiffness_N_per_m")

@@ -52,7 +52,7 @@ class Contact(_Option):
 
 
 class Derivative(_Option):
-    """How a plan's runs are differentiated (hipjax.model.plan): not at all,
+    """How a plan's runs are differentiated (hipjax.runner.plan): not at all,
     in forward mode (jvp, jacfwd: the early exit's while loop is kept), or in
     reverse mode (grad: every scan runs its full length)."""
 
@@ -76,7 +76,7 @@ def values(kind):
 
 # The defaults. Results for people (predict, trajectory, sensitivity, sobol,
 # population) use the exact spring, the published law. The traceable,
-# differentiated paths (model.config and model.kernel, fitting, floor design)
+# differentiated paths (runner.config and runner.kernel, fitting, floor design)
 # use the smooth one, whose derivative does not jump at the corners; its
 # peaks differ from the exact spring's by about 1e-6 relative at WIDTH_M
 # (docs/numerics.md).

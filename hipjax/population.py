@@ -17,7 +17,7 @@ import numpy as np
 import optax
 import pandas as pd
 
-from hipjax import api, data, devices, model, options, protector, risk
+from hipjax import api, data, devices, runner, options, protector, risk
 from hipjax.subjects import Subjects, resolve
 
 DEFAULT_COHORT = {
@@ -76,13 +76,13 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
                 pads = protector.make(np.ones(len(frame), bool),
                                       **{**protector.CUSTOM_DEFAULTS, **pad[1]})
             pads = pads if pads.present.any() else None
-            cfg = model.config(inputs, spring=spring, protector=pads, spring_law=law,
+            cfg = runner.config(inputs, spring=spring, protector=pads, spring_law=law,
                                contact=cont)
             label = name if pad_name == "none" else f"{name}, {pad_name}"
             if show:
                 print(f"floor {label}:", file=sys.stderr)
             t0 = time.perf_counter()
-            res = model.simulate_batch(inputs, cfg, protector=pads, chunk_size=chunk_size,
+            res = runner.simulate_batch(inputs, cfg, protector=pads, chunk_size=chunk_size,
                                        progress=progress)
             if show:
                 print(f"floor {label}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -125,7 +125,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     that keeps it (`feasible` True), or, if none does, the one that comes
     closest, with `feasible` False.
 
-    One plan (model.plan) holds for every floor in the bounds: each subject
+    One plan (runner.plan) holds for every floor in the bounds: each subject
     at the step predict would plan for the lightest floor (finer than dt for
     floors under about 1 cm) and to the end time of the softest; bounds whose
     lightest floor no step resolves are refused. Gradients by forward mode.
@@ -162,18 +162,18 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
                                               np.sqrt(np.prod(thickness_bounds)))
     # The smooth spring: its gradients drive the optimiser.
     law, cont = api.laws(params, spring_law, contact)
-    cfg = model.config(inputs, spring=options.SPRING_FOR_GRADIENTS, spring_law=law,
+    cfg = runner.config(inputs, spring=options.SPRING_FOR_GRADIENTS, spring_law=law,
                        contact=cont)
     # The lightest floor has the fastest mode (its rate and frequency grow with
     # stiffness and fall with thickness); the softest takes longest.
     lightest = at_floor(stiffness_bounds[1], thickness_bounds[0])[0]
     softest = at_floor(stiffness_bounds[0], thickness_bounds[1])[0]
-    plan = model.plan(inputs, cfg, derivative="forward",
+    plan = runner.plan(inputs, cfg, derivative="forward",
                       cover=((lightest, None), (softest, None)))
     if not plan.resolved.all():
         raise ValueError(f"thickness_bounds from {thickness_bounds[0]} m with stiffness_bounds "
                          f"up to {stiffness_bounds[1]} N/m reach a floor whose fast mode even "
-                         f"a step of dt / 2**{model.MAX_LEVEL} does not resolve: raise the "
+                         f"a step of dt / 2**{runner.MAX_LEVEL} does not resolve: raise the "
                          "lower thickness bound")
     s = Subjects(*map(jnp.asarray, subjects))
     lo = jnp.log(jnp.array([stiffness_bounds[0], thickness_bounds[0]]))
@@ -183,7 +183,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         k, t = jnp.exp(z[0]), jnp.exp(z[1])
         sub = s._replace(floor_stiffness_N_per_m=jnp.full_like(s.mass_kg, k),
                          floor_thickness_m=jnp.full_like(s.mass_kg, t))
-        res = model.run(plan, resolve(sub, params))
+        res = runner.run(plan, resolve(sub, params))
         p = res.peak_force_N
         peak = jnp.mean(p) if objective == "mean" else jnp.quantile(p, quantile)
         return peak, res.max_floor_deflection_m / t
@@ -253,7 +253,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         ("min stiffness", z[0] <= lo[0] + edge), ("max stiffness", z[0] >= hi[0] - edge),
         ("min thickness", z[1] <= lo[1] + edge), ("max thickness", z[1] >= hi[1] - edge)) if hit]
     rigid_in, *_ = api.prepare(frame.assign(floor="rigid"), parameter_set=parameter_set)
-    rigid_p = model.simulate_batch(rigid_in, cfg._replace(n_steps=model.config(
+    rigid_p = runner.simulate_batch(rigid_in, cfg._replace(n_steps=runner.config(
         rigid_in, spring=options.SPRING_FOR_GRADIENTS).n_steps), progress=False).peak_force_N
     rigid = float(np.mean(rigid_p) if objective == "mean" else np.quantile(rigid_p, quantile))
     return {"stiffness_N_per_m": float(jnp.exp(z[0])), "thickness_m": float(jnp.exp(z[1])),
@@ -337,7 +337,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
     mass_kg, densification_strain = fixed["mass_kg"], fixed["densification_strain"]
     inputs, _, _, _, params = api.prepare(frame.assign(floor=floor), parameter_set=parameter_set)
     law, cont = api.laws(params, spring_law, contact)
-    inputs = model.ModelInputs(*(np.asarray(x) for x in inputs))
+    inputs = runner.ModelInputs(*(np.asarray(x) for x in inputs))
     n = inputs.effective_mass_kg.shape[0]
     strength = risk.strength()
     lo = jnp.log(jnp.array([thickness_bounds[0], stiffness_bounds[0]]))
@@ -353,23 +353,23 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
     def concrete(z):
         return protector.ProtectorInputs(*(np.asarray(x) for x in pads_at(z)))
 
-    cfg = model.config(inputs, spring="smooth", protector=concrete(z0), spring_law=law,
+    cfg = runner.config(inputs, spring="smooth", protector=concrete(z0), spring_law=law,
                        contact=cont)
 
     def planned(z):
-        return model.simulate_batch(inputs, cfg, protector=concrete(z), progress=False)
+        return runner.simulate_batch(inputs, cfg, protector=concrete(z), progress=False)
 
     # One plan for the box: each row at the finer of the steps its planned
     # runs chose at the start and for the thinnest, stiffest pad (the finest
     # step of the box), to the end time of the thickest, softest (the latest).
     corners = [z0, jnp.array([lo[0], hi[1]]), jnp.array([hi[0], lo[1]])]
-    levels = np.max([model.levels_of(planned(z).time_step_s, cfg.dt) for z in corners[:2]],
+    levels = np.max([runner.levels_of(planned(z).time_step_s, cfg.dt) for z in corners[:2]],
                     axis=0)
-    plan = model.plan(inputs, cfg, protector=concrete(z0), derivative="forward",
+    plan = runner.plan(inputs, cfg, protector=concrete(z0), derivative="forward",
                       levels=levels, cover=[(inputs, concrete(z)) for z in corners[1:]])
 
     def objective(z):
-        out = model.run(plan, inputs, pads_at(z))
+        out = runner.run(plan, inputs, pads_at(z))
         return jnp.mean(risk.fracture_probability(out.peak_force_N, strength))
 
     # Forward mode: two tangents through the scan, memory independent of the
@@ -395,8 +395,8 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
             print(f"protector design: step {i + 1}/{steps}, expected fracture probability "
                   f"{history[-1]:.4f}", file=sys.stderr, flush=True)
     at_optimum = planned(z)
-    bare_cfg = model.config(inputs, spring="smooth", spring_law=law, contact=cont)
-    bare = model.simulate_batch(inputs, bare_cfg, progress=False).peak_force_N
+    bare_cfg = runner.config(inputs, spring="smooth", spring_law=law, contact=cont)
+    bare = runner.simulate_batch(inputs, bare_cfg, progress=False).peak_force_N
     edge = 1e-6
     on_bound = [name for name, hit in (
         ("min thickness", z[0] <= lo[0] + edge), ("max thickness", z[0] >= hi[0] - edge),

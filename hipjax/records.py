@@ -47,7 +47,7 @@ class _StepFields(NamedTuple):
     spring_law: str = options.SPRING_LAW
     # Steps per scan iteration. 4 lets XLA fuse the running results of four
     # steps (1.45x faster forward); differentiated scans do better with 1,
-    # where the tangent chain is not fused across steps (model.gradient_config).
+    # where the tangent chain is not fused across steps (runner.gradient_config).
     unroll: int = 4
     # The first impact only: a subject's results stop once its compression is
     # below loop.UNLOADED of a maximum where F_s(d_max) > M_h g and its step
@@ -64,10 +64,10 @@ class _StepFields(NamedTuple):
     refine_peak: bool = True
     # Every subject of the batch is on a rigid floor: the step leaves the floor
     # degree of freedom out (fewer arrays per step; with a continuous law the
-    # same results bit for bit, tested). Set by model.plan.
+    # same results bit for bit, tested). Set by runner.plan.
     rigid_floor: bool = False
     # The group runs through the layered stack (hipjax.stack: a protector
-    # between tissue and floor). Set by model.plan for rows with a protector.
+    # between tissue and floor). Set by runner.plan for rows with a protector.
     layered: bool = False
     # The contact's damping law (tissue.CONTACTS).
     contact: str = options.CONTACT
@@ -123,7 +123,7 @@ class Results(NamedTuple):
     max_protector_compression_m: jax.Array
     protector_bottomed_out: jax.Array
     trajectory: dict | None = None
-    # From model.simulate_batch: d peak / d fields (n, fields), the time step
+    # From runner.simulate_batch: d peak / d fields (n, fields), the time step
     # each subject ran at, and whether it resolves the floor's fast mode.
     gradients: jax.Array | None = None
     time_step_s: jax.Array | None = None

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 import hipjax
-from hipjax import data, io, model, plots
+from hipjax import data, io, runner, plots
 from hipjax.metrics import error_vs_experiment
 
 TABLE3_INPUTS = ["case_id", "study", "sex", "height_m", "mass_kg", "fall", "drop_height_m",
@@ -194,7 +194,7 @@ def _provenance():
     return (f"Made by hipjax {hipjax.__version__} (commit {commit or 'unknown'}), JAX "
             f"{jax.__version__}, Python {platform.python_version()}, on "
             f"{time.strftime('%Y-%m-%d %H:%M %Z')}; parameter set `lau2022`, time step "
-            f"{model.DEFAULT_DT_S:g} s (finer where a floor needs it), exact piecewise spring.")
+            f"{runner.DEFAULT_DT_S:g} s (finer where a floor needs it), exact piecewise spring.")
 
 
 def main(out_dir="reproduce_out", as_json=False, parameter_set=None):

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
-from hipjax import data, model, protector as _protector
+from hipjax import data, runner, protector as _protector
 from hipjax.records import ModelInputs
 
 # Placeholder thickness of the rig's pelvis spring: with no stiffening stages
@@ -83,8 +83,8 @@ def test(pads: _protector.ProtectorInputs, names, rig: Rig | None = None, *, vel
     both = _protector.ProtectorInputs(*(np.concatenate([x, np.zeros_like(x)]) if x.dtype == bool
                                         else np.concatenate([x, x]) for x in pads))
     both = both._replace(present=np.concatenate([pads.present, np.zeros(n, bool)]))
-    cfg = model.config(p, spring="exact", protector=both, trajectory=trajectory)
-    res = model.simulate_batch(p, cfg, protector=both, progress=progress)
+    cfg = runner.config(p, spring="exact", protector=both, trajectory=trajectory)
+    res = runner.simulate_batch(p, cfg, protector=both, progress=progress)
     bare, padded = res.peak_force_N[n:], res.peak_force_N[:n]
     table = pd.DataFrame({
         "protector": list(names), "velocity_m_s": p.velocity_m_s[:n],

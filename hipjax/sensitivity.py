@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from hipjax import api, frame as _frame, model, options
+from hipjax import api, frame as _frame, runner, options
 from hipjax.subjects import Subjects, resolve
 
 # Subject-level quantities: (column name, Subjects field, how the model uses it)
@@ -60,9 +60,9 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     pads, _ = _frame.to_protectors(frame, default=protector or "none")
     pads = pads if pads.present.any() else None
     law, contact = api.laws(params, spring_law, contact)
-    cfg = model.config(inputs, dt=dt, spring=spring, protector=pads, spring_law=law,
+    cfg = runner.config(inputs, dt=dt, spring=spring, protector=pads, spring_law=law,
                        contact=contact)
-    res = model.simulate_batch(inputs, cfg, protector=pads, progress=False)
+    res = runner.simulate_batch(inputs, cfg, protector=pads, progress=False)
     peaks = res.peak_force_N
     rigid = np.asarray(subjects.floor_rigid)
     given = Subjects(*map(jnp.asarray, _as_given(subjects, inputs)))
@@ -70,11 +70,11 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     rows = []
 
     # The derivatives at the steps the peaks ran at (light floors, pads finer).
-    plan = model.plan(inputs, cfg, protector=pads, derivative="forward",
-                      levels=model.levels_of(res.time_step_s, cfg.dt))
+    plan = runner.plan(inputs, cfg, protector=pads, derivative="forward",
+                      levels=runner.levels_of(res.time_step_s, cfg.dt))
 
     def peak_of(s, p):
-        return model.run(plan, resolve(s, p), pads).peak_force_N
+        return runner.run(plan, resolve(s, p), pads).peak_force_N
 
     jvp = jax.jit(lambda s, p, ts, tp: jax.jvp(peak_of, (s, p), (ts, tp))[1])
     zero_p = jax.tree.map(jnp.zeros_like, params)

@@ -7,7 +7,7 @@
 F_t is the tissue's contact law (hipjax.tissue), F_p the pad's
 (hipjax.protector). The force on the femur is F_t * protector.femur_fraction(d_p):
 the shunted share is taken off. Every row of a stack has a protector; rows
-without one run through hipjax.newmark (model.plan keeps them apart).
+without one run through hipjax.newmark (runner.plan keeps them apart).
 
 Average-acceleration Newmark in acceleration form, as in hipjax.newmark. The
 tissue force depends on the new accelerations only through q_t = a_h1 - a_p1,

@@ -3,7 +3,7 @@
 A light floor (M_f = A rho t) under the tissue has a fast mode, of rate
 (c + C_f) / M_f, that average-acceleration Newmark does not damp when the step
 does not resolve it; hipjax then runs that subject at a finer step
-(model.step_levels). The reference is SciPy's LSODA (it switches to a stiff
+(runner.step_levels). The reference is SciPy's LSODA (it switches to a stiff
 method where the floor mode needs one) at rtol 1e-10 on the independently
 written equations of hipjax/reference.py, over the same window [0, T] as the
 simulation. (Radau, tried first, is off by up to 97 % on a row where the body
@@ -16,7 +16,7 @@ import functools
 import numpy as np
 import pytest
 
-from hipjax import model, reference
+from hipjax import runner, reference
 from hipjax.records import ModelInputs
 from helpers import wide_batch
 
@@ -41,8 +41,8 @@ def _reference(seed, window):
 @pytest.mark.parametrize("spring", ["exact", "smooth"])
 def test_every_row_accurate_or_flagged(spring):
     p = wide_batch(N, seed=11)
-    cfg = model.config(p, spring=spring)
-    res = model.simulate_batch(p, cfg, progress=False)
+    cfg = runner.config(p, spring=spring)
+    res = runner.simulate_batch(p, cfg, progress=False)
     ref = _reference(11, cfg.n_steps * cfg.dt)
     err = np.abs(res.peak_force_N / ref - 1)
     # hipjax's accuracy promise: 0.1 % of the continuous model, or a flag.
@@ -64,10 +64,10 @@ def test_at_the_batch_step_the_light_floors_ring():
     iterations on the smooth spring, where the unresolved mode also slows
     Newton down, by far more)."""
     p = wide_batch(N, seed=11)
-    ref = _reference(11, model.config(p, spring="exact").n_steps * model.DEFAULT_DT_S)
+    ref = _reference(11, runner.config(p, spring="exact").n_steps * runner.DEFAULT_DT_S)
     for spring, worse_than in (("exact", 1e-3), ("smooth", 1e-2)):
-        cfg = model.config(p, spring=spring)
-        plain = np.asarray(model.kernel(p, cfg).peak_force_N)
+        cfg = runner.config(p, spring=spring)
+        plain = np.asarray(runner.kernel(p, cfg).peak_force_N)
         err = np.abs(plain / ref - 1)
         assert np.max(err) > worse_than, spring
 
@@ -81,7 +81,7 @@ def test_step_levels_leave_the_catalogue_alone():
     frame = population.cohort(400, seed=1)
     for name in ("firm", "semifirm", "semisoft", "soft"):
         inputs, *_ = hipjax.prepare(frame.assign(floor=name))
-        level, resolved = model.step_levels(inputs, model.DEFAULT_DT_S)
+        level, resolved = runner.step_levels(inputs, runner.DEFAULT_DT_S)
         assert (level == 0).all() and resolved.all(), name
 
 
@@ -109,7 +109,7 @@ def test_unresolvable_floor_flag_gives_the_step_s_effect():
 
     import pandas as pd
     import hipjax
-    from hipjax import model
+    from hipjax import runner
 
     frame = pd.DataFrame({"sex": ["F"], "height_m": [1.65], "mass_kg": [60.0],
                           "floor": ["custom"], "floor_stiffness_N_per_m": [1e9],
@@ -118,7 +118,7 @@ def test_unresolvable_floor_flag_gives_the_step_s_effect():
     with pytest.warns(hipjax.api.AccuracyWarning, match="when the step is doubled"):
         fine = hipjax.predict(frame, progress=False)
     with pytest.warns(hipjax.api.AccuracyWarning):
-        coarse = hipjax.predict(frame, dt=2 * model.DEFAULT_DT_S, progress=False)
+        coarse = hipjax.predict(frame, dt=2 * runner.DEFAULT_DT_S, progress=False)
     assert fine.time_step_s[0] * 2 == pytest.approx(coarse.time_step_s[0], rel=1e-12)
     printed = float(re.search(r"the peak moves by ([0-9.e+-]+) %", fine.warnings[0]).group(1))
     expected = 100 * abs(coarse.peak_force_N[0] / fine.peak_force_N[0] - 1)

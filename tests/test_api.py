@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 import hipjax
-from hipjax import model
+from hipjax import runner
 
 
 def frame():
@@ -28,8 +28,8 @@ def test_batch_equals_one_by_one():
     batch = hipjax.predict(frame())
     for i in range(len(batch)):
         one = hipjax.predict(frame().iloc[[i]].reset_index(drop=True),
-                             t_end=model.config(hipjax.prepare(frame())[0]).n_steps
-                             * model.DEFAULT_DT_S)
+                             t_end=runner.config(hipjax.prepare(frame())[0]).n_steps
+                             * runner.DEFAULT_DT_S)
         # Same arithmetic in a batch of one: agreement to round-off.
         assert one.peak_force_N[0] == pytest.approx(batch.peak_force_N[i], rel=1e-12)
 
@@ -37,11 +37,11 @@ def test_batch_equals_one_by_one():
 def test_no_recompilation_for_same_shape():
     f = frame()
     hipjax.predict(f)
-    before = model._batched._cache_size()
+    before = runner._batched._cache_size()
     g = f.copy()
     g["mass_kg"] = g["mass_kg"] * 1.01  # new values, same shape
     hipjax.predict(g)
-    assert model._batched._cache_size() == before
+    assert runner._batched._cache_size() == before
 
 
 def test_resolved_values_are_the_papers():

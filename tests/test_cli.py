@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 import hipjax
-from hipjax import cli, model, population
+from hipjax import cli, runner, population
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -145,20 +145,20 @@ sys.path.insert(0, {ROOT!r})
 from hipjax import devices
 devices.initialize_distributed(sys.argv[1], 2, int(sys.argv[2]))
 import jax, numpy as np, hipjax
-from hipjax import model, population
+from hipjax import runner, population
 inputs, *_ = hipjax.prepare(population.cohort(300, seed=5).assign(floor="soft"))
-cfg = model.config(inputs)
+cfg = runner.config(inputs)
 seen = []
 def fn(chunk):
     if not isinstance(chunk.effective_mass_kg, jax.core.Tracer):  # not the shape probe
         seen.append(int(chunk.effective_mass_kg.shape[0]))
-    return model.kernel(chunk, cfg).peak_force_N
+    return runner.kernel(chunk, cfg).peak_force_N
 peaks = devices.map_chunked(fn, inputs, progress=False)
 print(json.dumps({{"slice": devices.process_slice(300), "seen": seen,
                   "peaks": np.asarray(peaks).tolist()}}))
 """)
     one, *_ = hipjax.prepare(population.cohort(300, seed=5).assign(floor="soft"))
-    expected = np.asarray(model.kernel(one, model.config(one)).peak_force_N)
+    expected = np.asarray(runner.kernel(one, runner.config(one)).peak_force_N)
     port = str(48000 + (os.getpid() % 900))
     procs = [subprocess.Popen([sys.executable, str(script), f"127.0.0.1:{port}", str(i)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -8,7 +8,7 @@ import pytest
 
 import hipjax
 from helpers import floor_tuple, inputs
-from hipjax import model, reference
+from hipjax import runner, reference
 
 CASES = [(25.6, 0.99, 28e3, 0.037, 556.0, 2.74, "rigid"),
          (30.0, 3.1, 60e3, 0.025, 900.0, 3.36, "rigid"),
@@ -27,7 +27,7 @@ def test_hunt_crossley_against_scipy(case):
     ref, t_ref, _ = reference.peak_force(m, v, k, stt, c, t3, floor=floor_tuple(floor),
                                          law="hunt_crossley", method="LSODA", window=0.2)
     p = batch(case)
-    res = model.simulate_batch(p, model.config(p, spring="exact", contact="hunt_crossley"),
+    res = runner.simulate_batch(p, runner.config(p, spring="exact", contact="hunt_crossley"),
                                progress=False)
     # The same accuracy as the Kelvin-Voigt law at the defaults (5e-6 asserted in
     # test_integrator); the reference runs at rtol 1e-10.
@@ -50,19 +50,19 @@ def test_no_force_jump_at_contact():
 
 def test_no_damping_makes_the_laws_equal():
     p = batch((25.6, 0.99, 28e3, 0.037, 0.0, 2.74, "firm"))
-    a = model.simulate_batch(p, model.config(p), progress=False)
-    b = model.simulate_batch(p, model.config(p, contact="hunt_crossley"), progress=False)
+    a = runner.simulate_batch(p, runner.config(p), progress=False)
+    b = runner.simulate_batch(p, runner.config(p, contact="hunt_crossley"), progress=False)
     assert float(a.peak_force_N[0]) == float(b.peak_force_N[0])
 
 
 def test_gradient_matches_finite_differences():
     p = batch(CASES[2])
-    cfg = model.gradient_config(model.config(p, contact="hunt_crossley"), "reverse")
+    cfg = runner.gradient_config(runner.config(p, contact="hunt_crossley"), "reverse")
 
     def peak(scale):
         q = p._replace(damping_N_s_per_m=p.damping_N_s_per_m * scale[0],
                        stiffness_N_per_m=p.stiffness_N_per_m * scale[1])
-        return model.kernel(q, cfg).peak_force_N[0]
+        return runner.kernel(q, cfg).peak_force_N[0]
     x = jnp.array([1.0, 1.0])
     g = jax.grad(peak)(x)
     h = 1e-5
@@ -77,7 +77,7 @@ def test_gradient_matches_finite_differences():
 def test_unknown_contact_is_refused():
     p = batch(CASES[0])
     with pytest.raises(ValueError, match="contact"):
-        model.config(p, contact="hertz")
+        runner.config(p, contact="hertz")
 
 
 def test_a_misspelt_contact_law_is_refused():

@@ -6,7 +6,7 @@ import pytest
 
 import helpers
 from helpers import floor_tuple, inputs
-from hipjax import model, reference
+from hipjax import runner, reference
 from hipjax.synthetic import cases as random_subjects
 from hipjax.newmark import simulate
 from hipjax.records import StepConfig
@@ -45,8 +45,8 @@ def test_against_scipy_at_defaults(case):
     ref, t_ref, _ = reference.peak_force(m, v, k, stt, c, t3, floor=floor_tuple(floor))
     p = inputs(m, v, k, stt, c, t3, floor=floor_tuple(floor))
     batch = jax.tree.map(lambda x: x[None], p)
-    cfg = model.config(batch)
-    res = model.kernel(batch, cfg)
+    cfg = runner.config(batch)
+    res = runner.kernel(batch, cfg)
     assert bool(res.peak_reached[0])
     # The accuracy requirement at the defaults is 0.1 % of the exact piecewise
     # continuous-time solution (reference at rtol 1e-10); what the defaults
@@ -56,7 +56,7 @@ def test_against_scipy_at_defaults(case):
     assert abs(float(res.peak_force_N[0]) / ref - 1) < 5e-6
     assert abs(float(res.time_to_peak_s[0]) - t_ref) <= 1.01 * cfg.dt
     # predict's own default, the exact spring, through the planned batch path.
-    exact = model.simulate_batch(batch, model.config(batch, spring="exact"), progress=False)
+    exact = runner.simulate_batch(batch, runner.config(batch, spring="exact"), progress=False)
     assert abs(float(exact.peak_force_N[0]) / ref - 1) < 5e-6
 
 
@@ -143,7 +143,7 @@ def test_early_exit_and_rigid_batches_change_no_result(spring, law, dtype):
     # to the stop, so equality is exact, not within a tolerance. (This seed has
     # the light, overdamped subjects whose compression dips at the start and
     # later creeps past its first maximum: they caught two weaker criteria.)
-    p = model.cast(helpers.random_batch(6000, seed=3), dtype)
+    p = runner.cast(helpers.random_batch(6000, seed=3), dtype)
     _assert_planned_equals_plain(p, spring, law)
 
 
@@ -159,25 +159,25 @@ def test_early_exit_changes_no_result_on_heavy_springy_floors():
 
 
 def _assert_planned_equals_plain(p, spring, law):
-    cfg = model.config(p, spring=spring, spring_law=law)
+    cfg = runner.config(p, spring=spring, spring_law=law)
     # The stage law (force jumps) runs without early exit or rigid batches.
     assert cfg.early_exit == (law == "nested")
-    fields = [f for f in model.Results._fields
+    fields = [f for f in runner.Results._fields
               if f not in ("trajectory", "gradients", "time_step_s", "step_resolved",
                            "max_protector_compression_m", "protector_bottomed_out")]
-    # The plain run: every subject at its own time step (model.step_levels:
+    # The plain run: every subject at its own time step (runner.step_levels:
     # about 1 % of the 6,000 above and half the wide batch need a finer one).
-    level, _ = model.step_levels(p, cfg.dt)
+    level, _ = runner.step_levels(p, cfg.dt)
     full = {f: np.zeros(level.size, np.asarray(p.effective_mass_kg).dtype) for f in fields}
     full["peak_reached"] = np.zeros(level.size, bool)
     for lv in np.unique(level):
         at = np.flatnonzero(level == lv)
         sub = jax.tree.map(lambda x: x[at], p)
-        res = model.kernel(sub, cfg._replace(early_exit=False, dt=cfg.dt / 2**int(lv),
+        res = runner.kernel(sub, cfg._replace(early_exit=False, dt=cfg.dt / 2**int(lv),
                                              n_steps=cfg.n_steps * 2**int(lv)))
         for f in fields:
             full[f][at] = np.asarray(getattr(res, f))
-    planned = model.simulate_batch(p, cfg, progress=False)
+    planned = runner.simulate_batch(p, cfg, progress=False)
     early = {f: getattr(planned, f) for f in fields}
     # Most subjects stop early (the test is about them); a few heavily
     # overdamped ones creep to the static compression and run to the end.
@@ -199,13 +199,13 @@ def test_closed_form_step_is_the_converged_newton_step(monkeypatch):
     from hipjax import newmark
 
     p = helpers.random_batch(3000, seed=9)
-    level, _ = model.step_levels(p, model.DEFAULT_DT_S)
+    level, _ = runner.step_levels(p, runner.DEFAULT_DT_S)
     p = jax.tree.map(lambda x: np.asarray(x)[level == 0], p)
-    cfg = model.config(p, spring="exact")._replace(early_exit=False)
+    cfg = runner.config(p, spring="exact")._replace(early_exit=False)
     assert newmark.closed_form(cfg)
-    closed = model.kernel(p, cfg)
+    closed = runner.kernel(p, cfg)
     monkeypatch.setattr(newmark, "closed_form", lambda cfg: False)
-    newton = model.kernel(p, cfg._replace(newton_iterations=8))
+    newton = runner.kernel(p, cfg._replace(newton_iterations=8))
     for field in ("peak_force_N", "max_compression_m", "max_floor_deflection_m"):
         np.testing.assert_allclose(getattr(closed, field), getattr(newton, field), rtol=1e-11,
                                    err_msg=field)

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 import hipjax
-from hipjax import model, population, reference, tissue
+from hipjax import runner, population, reference, tissue
 from hipjax.synthetic import past_range
 
 LAWS = {"bottoming": dict(onset=0.5, beta=1.5, n=1.0),
@@ -101,8 +101,8 @@ def test_laws_match_the_scipy_reference(law, contact, floor, seed):
         p = p._replace(rigid=jnp.zeros(4, bool), floor_mass_kg=jnp.full(4, AREA * RHO * t_f),
                        floor_stiffness_N_per_m=jnp.full(4, k_f),
                        floor_damping_ratio=jnp.full(4, ZETA))
-    cfg = model.config(p, spring="exact", spring_law=law, contact=contact)
-    res = model.simulate_batch(p, cfg, progress=False)
+    cfg = runner.config(p, spring="exact", spring_law=law, contact=contact)
+    res = runner.simulate_batch(p, cfg, progress=False)
     P = jax.tree.map(np.asarray, p)
     for i in range(4):
         fl = None if floor is None else (P.floor_mass_kg[i], P.floor_stiffness_N_per_m[i],
@@ -175,13 +175,13 @@ def test_law_constants_have_exact_gradients(law, fields):
                                        densification_onset=jnp.full(3, 0.45),
                                        densification_factor=jnp.full(3, 1.2),
                                        power_exponent=jnp.full(3, 1.3))
-    cfg = model.config(p, spring="smooth", spring_law=law)
-    grads = model.simulate_batch(p, cfg, gradients=fields, progress=False).gradients
+    cfg = runner.config(p, spring="smooth", spring_law=law)
+    grads = runner.simulate_batch(p, cfg, gradients=fields, progress=False).gradients
     P = jax.tree.map(np.asarray, p)
     for j, name in enumerate(fields):
         x = getattr(P, name)
         h = 1e-6 * x
-        up = model.simulate_batch(P._replace(**{name: x + h}), cfg, progress=False).peak_force_N
-        down = model.simulate_batch(P._replace(**{name: x - h}), cfg,
+        up = runner.simulate_batch(P._replace(**{name: x + h}), cfg, progress=False).peak_force_N
+        down = runner.simulate_batch(P._replace(**{name: x - h}), cfg,
                                     progress=False).peak_force_N
         np.testing.assert_allclose(grads[:, j], (up - down) / (2 * h), rtol=1e-5)

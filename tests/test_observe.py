@@ -9,7 +9,7 @@ import pytest
 
 import hipjax
 from helpers import inputs
-from hipjax import data, model, reference
+from hipjax import data, runner, reference
 from fitting import observe
 
 M, V, K = 30.0, 2.0, 30e3
@@ -18,7 +18,7 @@ M, V, K = 30.0, 2.0, 30e3
 def linear_run(p):
     """A linear undamped spring without gravity: F = v sqrt(k m), delta = F / k."""
     b = jax.tree.map(lambda x: jnp.atleast_1d(x), p)
-    res = model.kernel(b, model.config(b, dt=1e-5, t_end=0.12, spring="exact"))
+    res = runner.kernel(b, runner.config(b, dt=1e-5, t_end=0.12, spring="exact"))
     return res
 
 
@@ -67,7 +67,7 @@ def test_a_mixed_group_is_the_weighted_mean_of_predict():
     row = targets[targets["target_id"] == "choi2023_F_extrot"]
     design = observe.design(row)
     cal_inputs, *_ = hipjax.prepare(design.subjects)
-    res = model.simulate_batch(cal_inputs, model.config(cal_inputs), progress=False)
+    res = runner.simulate_batch(cal_inputs, runner.config(cal_inputs), progress=False)
     value = observe.observe(design, res.peak_force_N, res.max_compression_m,
                             res.time_to_peak_s, cal_inputs.effective_mass_kg,
                             cal_inputs.velocity_m_s)

@@ -3,7 +3,7 @@ made, and an enum member and its string are the same value."""
 
 import pytest
 
-from hipjax import StepConfig, model, options
+from hipjax import StepConfig, runner, options
 
 
 @pytest.mark.parametrize("field, bad", [("scheme", "explicit"), ("spring_law", "nested "),
@@ -39,11 +39,11 @@ def test_config_defaults_are_the_stated_ones():
     from helpers import inputs
 
     p = inputs(30.0, 3.0, 30000.0, 0.04, 500.0)
-    cfg = model.config(p)
+    cfg = runner.config(p)
     assert cfg.scheme == options.SCHEME and cfg.spring_law == options.SPRING_LAW
     assert cfg.contact == options.CONTACT
     # The smooth spring (options.SPRING_FOR_GRADIENTS) at its width.
     assert cfg.width_m == options.WIDTH_M
-    assert model.config(p, spring="exact").width_m is None
+    assert runner.config(p, spring="exact").width_m is None
     with pytest.raises(ValueError, match=r"spring 'rounded' must be one of \['exact', 'smooth'\]"):
-        model.config(p, spring="rounded")
+        runner.config(p, spring="rounded")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import random_batch, wide_batch
-from hipjax import model, protector, reference
+from hipjax import runner, protector, reference
 from hipjax.records import ModelInputs
 from hipjax.reference import protected_row as reference_row
 from hipjax.synthetic import pads as _pads
@@ -26,9 +26,9 @@ def test_the_stack_s_fast_paths_change_no_result():
     # the body moving away) cuts short.
     p = wide_batch(400, 2)
     pads = _pads(400, 2, 0.005, 0.03)
-    cfg = model.config(p, spring="exact", protector=pads)
-    planned = model.simulate_batch(p, cfg, protector=pads, progress=False)
-    plan = model.plan(p, cfg, protector=pads, levels=model.levels_of(planned.time_step_s,
+    cfg = runner.config(p, spring="exact", protector=pads)
+    planned = runner.simulate_batch(p, cfg, protector=pads, progress=False)
+    plan = runner.plan(p, cfg, protector=pads, levels=runner.levels_of(planned.time_step_s,
                                                                       cfg.dt))
     fields = ("peak_force_N", "time_to_peak_s", "max_compression_m",
               "max_floor_deflection_m", "max_protector_compression_m", "peak_reached")
@@ -44,24 +44,24 @@ def test_the_stack_s_fast_paths_change_no_result():
         # divides by the parabola's curvature, which amplifies rounding about
         # 100-fold: 1e-11. The rigid-floor step against the general one: the
         # same equations with x_f = 0 (1e-15 measured; 1e-13).
-        frozen = model.kernel(sub[0], group.cfg._replace(fixed_length=True), sub[1])
+        frozen = runner.kernel(sub[0], group.cfg._replace(fixed_length=True), sub[1])
         for field in fields:
             np.testing.assert_allclose(getattr(planned, field)[at],
                                        np.asarray(getattr(frozen, field)), err_msg=field,
                                        rtol=1e-11 if field == "time_to_peak_s" else 1e-13)
         if group.cfg.rigid_floor:
-            general = model.kernel(sub[0], group.cfg._replace(rigid_floor=False), sub[1])
+            general = runner.kernel(sub[0], group.cfg._replace(rigid_floor=False), sub[1])
             np.testing.assert_allclose(general.peak_force_N, frozen.peak_force_N, rtol=1e-13)
         # (2) The stop keeps the first impact: a run to the end differs only
         # where, after the recorded peak, the body left the pad (force 0) and
         # came down on it again (a light, heavily damped body bouncing).
-        full = model.kernel(sub[0], group.cfg._replace(early_exit=False), sub[1])
+        full = runner.kernel(sub[0], group.cfg._replace(early_exit=False), sub[1])
         later = np.flatnonzero(~np.isclose(np.asarray(full.peak_force_N),
                                            planned.peak_force_N[at], rtol=1e-12, atol=0))
         if later.size == 0:
             continue
         rows = jax.tree.map(lambda x: x[later], sub)
-        curves = model.kernel(rows[0], group.cfg._replace(early_exit=False, trajectory=True),
+        curves = runner.kernel(rows[0], group.cfg._replace(early_exit=False, trajectory=True),
                               rows[1])
         for j, i in enumerate(at[later]):
             t = np.asarray(curves.trajectory["time_s"][j])
@@ -81,9 +81,9 @@ def test_newton_iterations_of_the_stack_have_converged():
     # to 5e-6, so the test can tell.
     p = random_batch(100, seed=21)
     pads = _pads(100, 21, 0.005, 0.03)
-    cfg = model.config(p, spring="exact", protector=pads)
-    fine = model.at_level(cfg, model.plan(p, cfg, protector=pads).level.max())
-    two, eight = (model.kernel(p, fine._replace(layered=True, newton_iterations=k),
+    cfg = runner.config(p, spring="exact", protector=pads)
+    fine = runner.at_level(cfg, runner.plan(p, cfg, protector=pads).level.max())
+    two, eight = (runner.kernel(p, fine._replace(layered=True, newton_iterations=k),
                                pads).peak_force_N for k in (2, 8))
     np.testing.assert_allclose(two, eight, rtol=1e-12)
 
@@ -92,9 +92,9 @@ def test_rows_without_a_pad_are_untouched_by_the_protector_argument():
     p = random_batch(40, seed=5)
     present = np.arange(40) % 3 == 0
     pads = protector.make(present, thickness_m=0.02, stiffness_N_per_m=4e5)
-    cfg = model.config(p, spring="exact", protector=pads)
-    with_pads = model.simulate_batch(p, cfg, protector=pads, progress=False)
-    alone = model.simulate_batch(p, cfg, progress=False)
+    cfg = runner.config(p, spring="exact", protector=pads)
+    with_pads = runner.simulate_batch(p, cfg, protector=pads, progress=False)
+    alone = runner.simulate_batch(p, cfg, progress=False)
     np.testing.assert_array_equal(with_pads.peak_force_N[~present], alone.peak_force_N[~present])
     assert not np.any(with_pads.peak_force_N[present] == alone.peak_force_N[present])
     assert np.all(with_pads.max_protector_compression_m[~present] == 0)
@@ -110,13 +110,13 @@ def test_protected_peaks_match_the_scipy_reference(seed, thin, thick):
     # second case all 5-6 mm thin. Reference: the equations written out again
     # (hipjax/reference.py), LSODA at rtol 1e-10 over the same window.
     # hipjax promises 1e-3. Measured max 1.3e-6 (rows planned at the step their
-    # reached compression needs: model.FIRST_REACH, REACH_MARGIN; with every row
+    # reached compression needs: runner.FIRST_REACH, REACH_MARGIN; with every row
     # at the step of its stiffest possible tangent it was 7e-9); 1e-5 leaves a
     # margin of about 8 and still fails on any modelling error.
     p = random_batch(N, seed=seed)
     pads = _pads(N, seed, thin, thick)
-    cfg = model.config(p, spring="exact", protector=pads)
-    res = model.simulate_batch(p, cfg, protector=pads, progress=False)
+    cfg = runner.config(p, spring="exact", protector=pads)
+    res = runner.simulate_batch(p, cfg, protector=pads, progress=False)
     for i in range(N):
         ref, ref_dp = reference_row(p, pads, i, cfg.n_steps * cfg.dt)
         assert res.peak_force_N[i] == pytest.approx(ref, rel=1e-5), i
@@ -147,8 +147,8 @@ def test_undamped_stack_energy_balance():
                        0.5, 0.0, 1.0)))
     pad = protector.make([True], thickness_m=0.025, stiffness_N_per_m=k_p,
                          plateau_force_N=f_y, densification_strain=0.8, mass_kg=1e-3)
-    cfg = model.config(p, spring="exact", protector=pad, trajectory=True)
-    res = model.simulate_batch(p, cfg, protector=pad, progress=False)
+    cfg = runner.config(p, spring="exact", protector=pad, trajectory=True)
+    res = runner.simulate_batch(p, cfg, protector=pad, progress=False)
 
     def law(d):
         return reference.pad_elastic(d, k_p, depth, f_y)
@@ -204,8 +204,8 @@ def test_a_thin_soft_pad_in_a_hard_fall_is_flagged():
     p = random_batch(4, seed=6)._replace(velocity_m_s=np.full(4, 4.0),
                                          effective_mass_kg=np.full(4, 40.0))
     pads = protector.make(np.ones(4, bool), thickness_m=0.005, stiffness_N_per_m=1e5)
-    cfg = model.config(p, spring="exact", protector=pads)
-    res = model.simulate_batch(p, cfg, protector=pads, progress=False)
+    cfg = runner.config(p, spring="exact", protector=pads)
+    res = runner.simulate_batch(p, cfg, protector=pads, progress=False)
     assert res.protector_bottomed_out.all()
     assert np.all(res.max_protector_compression_m > protector.CAP * 0.8 * 0.005)
 
@@ -227,17 +227,17 @@ def test_protected_gradients_match_finite_differences():
     p = random_batch(3, seed=8)
     pads = _pads(3, 8)
     fields = ("velocity_m_s", "stiffness_N_per_m")
-    cfg = model.config(p, spring="smooth", protector=pads)._replace(early_exit=False)
+    cfg = runner.config(p, spring="smooth", protector=pads)._replace(early_exit=False)
     # through simulate_batch: the gradients' groups run at the steps of the
     # forward run (planned for the compression each pad reached)
-    grads = model.simulate_batch(p, cfg, protector=pads, gradients=fields,
+    grads = runner.simulate_batch(p, cfg, protector=pads, gradients=fields,
                                  progress=False).gradients
     P = _np(p)
     for j, name in enumerate(fields):
         x = getattr(P, name)
         h = 1e-6 * x
-        up = model.simulate_batch(P._replace(**{name: x + h}), cfg, protector=pads,
+        up = runner.simulate_batch(P._replace(**{name: x + h}), cfg, protector=pads,
                                   progress=False).peak_force_N
-        down = model.simulate_batch(P._replace(**{name: x - h}), cfg, protector=pads,
+        down = runner.simulate_batch(P._replace(**{name: x - h}), cfg, protector=pads,
                                     progress=False).peak_force_N
         np.testing.assert_allclose(grads[:, j], (up - down) / (2 * h), rtol=1e-5)

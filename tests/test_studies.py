@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 import hipjax
-from hipjax import model, population, sensitivity, sobol
+from hipjax import runner, population, sensitivity, sobol
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -126,7 +126,7 @@ def test_floor_design_on_thin_floors_runs_at_predict_s_step():
 
 def test_floor_design_refuses_bounds_no_step_resolves():
     # 1 micrometre at 1e9 N/m: a floor mode near 2e7 rad/s, 13 halvings of
-    # 5e-5 s, beyond model.MAX_LEVEL (10).
+    # 5e-5 s, beyond runner.MAX_LEVEL (10).
     with pytest.raises(ValueError, match="thickness_bounds from 1e-06 m"):
         population.floor_design(population.cohort(2, seed=3), stiffness_bounds=(5e4, 1e9),
                                 thickness_bounds=(1e-6, 0.01), steps=0)
@@ -154,9 +154,9 @@ def test_chunked_equals_batch_equals_one_by_one():
     frame = population.cohort(10, seed=4).assign(floor=["rigid", "firm", "soft", "semifirm",
                                                         "semisoft"] * 2)
     inputs, *_ = hipjax.prepare(frame)
-    cfg = model.config(inputs)
-    batch = np.asarray(model.kernel(inputs, cfg).peak_force_N)
-    chunked = model.simulate_batch(inputs, cfg, chunk_size=3, progress=False)
+    cfg = runner.config(inputs)
+    batch = np.asarray(runner.kernel(inputs, cfg).peak_force_N)
+    chunked = runner.simulate_batch(inputs, cfg, chunk_size=3, progress=False)
     np.testing.assert_array_equal(chunked.peak_force_N, batch)
 
 
@@ -164,21 +164,21 @@ def test_gradients_forward_equals_reverse_and_chunked_equals_batch():
     frame = population.cohort(7, seed=5).assign(floor=["rigid", "firm", "soft", "semifirm",
                                                        "semisoft", "rigid", "soft"])
     inputs, *_ = hipjax.prepare(frame)
-    cfg = model.config(inputs, spring="exact")
-    fields = model.GRADIENT_FIELDS + ("threshold_1", "stage3_factor")
-    fwd = np.asarray(model.peak_gradients(inputs, cfg, fields))
-    rev = np.asarray(model.peak_gradients(inputs, cfg, fields, mode="reverse"))
+    cfg = runner.config(inputs, spring="exact")
+    fields = runner.GRADIENT_FIELDS + ("threshold_1", "stage3_factor")
+    fwd = np.asarray(runner.peak_gradients(inputs, cfg, fields))
+    rev = np.asarray(runner.peak_gradients(inputs, cfg, fields, mode="reverse"))
     # Two orders of the same chain rule: they differ by rounding only
     # (measured 6e-15 relative); 1e-10 still catches any missing term.
     np.testing.assert_allclose(fwd, rev, rtol=1e-10, atol=1e-12 * np.abs(fwd).max())
-    chunked = model.simulate_batch(inputs, cfg, gradients=fields, chunk_size=3,
+    chunked = runner.simulate_batch(inputs, cfg, gradients=fields, chunk_size=3,
                                    progress=False).gradients
     # The planned path runs the rigid floors with the step that leaves the
     # floor out: the same primal bit for bit, tangents to the last bit or two
     # (measured 3.5e-16 relative); 1e-13.
     np.testing.assert_allclose(chunked, fwd, rtol=1e-13, atol=1e-13 * np.abs(fwd).max())
     with pytest.raises(ValueError, match="rigid"):
-        model.peak_gradients(inputs, cfg, ("rigid",))
+        runner.peak_gradients(inputs, cfg, ("rigid",))
 
 
 def test_sharded_over_two_cpu_devices_equals_unsharded():
@@ -187,13 +187,13 @@ import sys; sys.path.insert(0, {ROOT!r})
 from hipjax import devices
 devices.use_all_cores(2)
 import jax, numpy as np, hipjax
-from hipjax import model, population
+from hipjax import runner, population
 assert jax.local_device_count() == 2, jax.devices()
 frame = population.cohort(9, seed=4)
 inputs, *_ = hipjax.prepare(frame)
-cfg = model.config(inputs)
-a = model.simulate_batch(inputs, cfg, chunk_size=2, progress=False).peak_force_N
-b = np.asarray(model.kernel(inputs, cfg).peak_force_N)
+cfg = runner.config(inputs)
+a = runner.simulate_batch(inputs, cfg, chunk_size=2, progress=False).peak_force_N
+b = np.asarray(runner.kernel(inputs, cfg).peak_force_N)
 print(np.max(np.abs(a - b)))
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
