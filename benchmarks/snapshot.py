@@ -76,7 +76,8 @@ def fitting_snapshot():
     import jax
     import jax.numpy as jnp
 
-    from fitting import calibrate, optimize
+    from fitting import optimize
+    from fitting.jobs import calibrate
     from fitting.recover import table3_cases
 
     problem = calibrate.make_problem(table3_cases(target="experiment"))

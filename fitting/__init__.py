@@ -2,7 +2,7 @@
 
 hipjax never imports this package; it imports hipjax. Its `hipjax fit`
 command reaches hipjax's command line through an entry point
-(fitting.command). The names below load their modules on first use, so that
+(fitting.cli.command). The names below load their modules on first use, so that
 the command line can register `fit` without importing JAX.
 """
 

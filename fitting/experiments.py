@@ -1,7 +1,7 @@
 """One experiment format for every fit method (`hipjax fit --input FILE` with
 --method lsq, map or nuts): predict's input columns plus the measured value,
 one row per measurement. The columns, their units and defaults are COLUMNS
-(docs/experiments.md is written from it: `python -m fitting.experiments --docs`);
+(docs/experiments.md is written from it: `python -m fitting.jobs columns --docs`);
 `hipjax fit --template FILE` writes a template.
 
 read() returns the file in the calibration-targets schema (fitting.observe
@@ -268,14 +268,9 @@ def docs_table():
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m fitting.experiments", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m fitting.jobs columns", description=__doc__)
     ap.add_argument("--docs", action="store_true", help="print the columns table")
     args = ap.parse_args(argv)
     if args.docs:
         print(docs_table())
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
-

@@ -21,7 +21,7 @@ Five parameters for seven numbers. Fitted by least squares on the attenuation
 in percentage points, optax L-BFGS; the held-out check is leave-one-out: each
 number predicted by a fit to the other six.
 
-    python -m fitting.protectors --output data/protector_models.csv \
+    python -m fitting.jobs protectors --output data/protector_models.csv \
         --table data/protector_fit.csv
 """
 
@@ -46,7 +46,7 @@ DENSIFICATION_STRAIN = 0.8  # assumed; the thickness is D / 0.8
 SELLER_URL = "https://www.win-health.com/hipsaver-soft-hip-protector-styles.html"
 
 
-COMMAND = ("python -m fitting.protectors --output data/protector_models.csv "
+COMMAND = ("python -m fitting.jobs protectors --output data/protector_models.csv "
            "--table data/protector_fit.csv")
 LAING = ("Laing & Robinovitch 2008, J Biomech Eng 130(6):061005 (abstract), fitted with "
          "assumptions of hipjax (fitting/protectors.py)")
@@ -275,7 +275,7 @@ def _models(share, f_y, depth, loss):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m fitting.protectors",
+    parser = argparse.ArgumentParser(prog="python -m fitting.jobs protectors",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--output", required=True, help="protector models CSV to write")
     parser.add_argument("--table", required=True, help="fitted and held-out attenuations CSV")
@@ -290,7 +290,3 @@ def main(argv=None):
     print(table.to_string(index=False, float_format=lambda x: f"{x:.1f}"))
     print(f"loss {info['loss']:.3g} pp^2, converged {info['converged']}, "
           f"{info['wall_time_s']:.0f} s")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,7 +1,7 @@
 """Calibration targets: the measurements of data/ that hipjax can simulate, with
 the inputs each needs, as one table (data/calibration_targets.csv).
 
-    python -m fitting.targets --output data/calibration_targets.csv
+    python -m fitting.jobs targets --output data/calibration_targets.csv
 
 Every target row names the table and row it comes from. Inputs a study did not
 report are filled from ASSUMED below and the row's `assumption` says so; no
@@ -215,14 +215,10 @@ def build():
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m fitting.targets", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m fitting.jobs targets", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output", default="data/calibration_targets.csv")
     args = parser.parse_args(argv)
     frame = build()
     io.write_csv(frame, args.output)
     print(f"wrote {args.output}: {len(frame)} targets from {frame.study.nunique()} studies")
-
-
-if __name__ == "__main__":
-    main()

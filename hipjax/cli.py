@@ -6,7 +6,7 @@ by side; their shared conventions in hipjax.commands._common. Before JAX
 starts (hence the lazy imports) the simulation commands ask XLA for one CPU
 device per core (`population --devices N` for N). `fit` comes from the
 calibration package `fitting` through the `hipjax.commands` entry point
-(fitting.command): hipjax never imports fitting by name.
+(fitting.cli.command): hipjax never imports fitting by name.
 """
 
 import argparse

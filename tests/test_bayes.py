@@ -191,7 +191,7 @@ def test_a_combination_the_data_leave_to_the_prior_is_not_identified():
     # their difference, it is identified.
     from types import SimpleNamespace
 
-    from fitting import cli_bayes
+    from fitting.cli import bayes as cli_bayes
 
     names = ("log_k_F", "dexp_F")
     prior = np.array([bayes.PRIOR_SD[n] for n in names])

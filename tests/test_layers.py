@@ -39,7 +39,7 @@ def subcommands(parser):
 
 def test_fit_is_registered_through_the_entry_point(monkeypatch, capsys):
     entries = metadata.entry_points(group=cli.COMMANDS_GROUP)
-    assert {e.name: e.value for e in entries}["fit"] == "fitting.command:add_command"
+    assert {e.name: e.value for e in entries}["fit"] == "fitting.cli.command:add_command"
     assert "fit" in subcommands(cli.build_parser())
     # Without the entry point there is no fit: nothing else adds it.
     monkeypatch.setattr(metadata, "entry_points", lambda group: [])
@@ -56,3 +56,39 @@ def test_a_broken_command_plugin_is_reported_and_the_rest_run(monkeypatch, capsy
     assert args.command == "predict"
     with pytest.raises(SystemExit):
         parser.parse_args(["broken"])
+
+
+def _names(path):
+    """Modules an import statement names, with `from X import y` also as X.y."""
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module
+            yield from (f"{node.module}.{a.name}" for a in node.names)
+
+
+def test_the_fitting_library_imports_neither_its_command_line_nor_its_jobs():
+    # A job module imported by the library (or the command line) breaks it.
+    found = {(p.name, m) for p in (ROOT / "fitting").glob("*.py") for m in _names(p)
+             if m.startswith(("fitting.cli", "fitting.jobs"))}
+    found |= {(p.name, m) for p in (ROOT / "fitting" / "cli").glob("*.py") for m in _names(p)
+              if m.startswith("fitting.jobs")}
+    assert not found
+
+
+def test_every_data_job_runs_through_the_one_entry(capsys):
+    import importlib
+
+    from fitting import jobs
+
+    for name, module in jobs.JOBS.items():
+        assert callable(importlib.import_module(module).main), name
+        assert f"\n{name} " in jobs.__doc__, name
+    assert jobs.main(["no-such-job"]) == 2
+    assert "unknown job 'no-such-job'" in capsys.readouterr().err
+    # No module but the entry runs as a script.
+    scripts = [p for p in (ROOT / "fitting").rglob("*.py") if p.name != "__main__.py"
+               and any(line.startswith("if __name__ ==") for line in p.read_text().splitlines())]
+    assert not scripts

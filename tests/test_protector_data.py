@@ -141,7 +141,7 @@ def test_protector_models_catalogue_loads_and_is_checked(tmp_path):
 
 
 def test_shipped_protectors_reproduce_their_fit_table():
-    # data/protector_fit.csv was made by `python -m fitting.protectors`; its
+    # data/protector_fit.csv was made by `python -m fitting.jobs protectors`; its
     # planned_percent column is the shipped catalogue through the planned rig.
     # Rerunning it must give the same numbers (to the 0.05 pp the table's
     # rounding to 6 significant digits of the parameters allows), and they must

@@ -2,7 +2,7 @@
 line through the `hipjax.commands` entry point (pyproject.toml), so that the
 command line sits above both packages and hipjax never imports fitting.
 
-Only argparse here: the fit itself (fitting.cli_fit, fitting.cli_bayes, which
+Only argparse here: the fit itself (fitting.cli.lsq, fitting.cli.bayes, which
 load JAX and the calibration) is imported when the command runs.
 """
 
@@ -86,9 +86,9 @@ def run(args):
         names = " ".join("--" + f.replace("_", "-") for f in refused)
         raise InputError(f"{names}: not used by --method {args.method}")
     if args.method in ("map", "nuts"):
-        from fitting import cli_bayes
+        from fitting.cli import bayes as cli_bayes
 
         return cli_bayes.run(args)
-    from fitting import cli_fit
+    from fitting.cli import lsq as cli_fit
 
     return cli_fit.run(args)

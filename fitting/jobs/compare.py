@@ -9,7 +9,7 @@ standing-fall cohort (how often the compression passes the tissue's
 thickness). The model the comparison ranks first ships as the parameter set
 `hipjax-calibrated`, with its law and its posterior draws.
 
-    python -m fitting.compare --data data [--work out/compare]
+    python -m fitting.jobs compare --data data [--work out/compare]
 
 --work keeps each model's results as it finishes (a rerun skips those done).
 Writes (into --data): model_comparison.csv, model_comparison_validation.csv
@@ -33,10 +33,11 @@ from hipjax import data, io
 from hipjax import posterior as hposterior
 
 from fitting import bayes
-from fitting.calibrate_bayes import _table, validation_summary
+from fitting.jobs.calibrate_bayes import validation_summary
+from fitting.report import draws_table, table as _table
 
 SET_NAME = "hipjax-calibrated"
-COMMAND = "python -m fitting.compare --data data"
+COMMAND = "python -m fitting.jobs compare --data data"
 SOURCE = "hipjax model comparison on data/calibration_targets.csv"
 MODELS = tuple((law, inputs) for inputs in (True, False)
                for law in ("nested", "bottoming", "power"))
@@ -280,40 +281,11 @@ def ship(targets, work, name, folder, args):
     damping["combination"] = f"lau2022 recovered table x {factor:.4f}"
     io.write_csv(_provenance(damping, "posterior median damping factor"),
                  folder / f"damping_{SET_NAME}.csv")
-    io.write_csv(draws_table(cal, theta, saved, median), folder /
-                 hposterior.draws_file(SET_NAME).name)
+    io.write_csv(_provenance(draws_table(cal, theta, saved, median), "NUTS draw",
+                             "; damping and thickness factors relative to the set's medians"),
+                 folder / hposterior.draws_file(SET_NAME).name)
     idata = az.from_netcdf(work / name / "posterior.nc")
     return params, idata
-
-
-def draws_table(cal, theta, saved, median):
-    """The posterior draws as hipjax.posterior reads them."""
-    at = {n: theta[:, i] for i, n in enumerate(cal.names)}
-    centre = dict(zip(cal.names, median))
-    a0 = np.asarray(cal.params.stiffness_coefficient_kN_per_m, float)
-    b0 = np.asarray(cal.params.stiffness_exponent, float)
-    frame = {"draw": np.arange(len(theta))}
-    for s, sex in enumerate("FM"):
-        frame[f"stiffness_coefficient_{sex}"] = (a0[s] * np.exp(at[f"log_k_{sex}"])
-                                                 * bayes.PIVOT_BMI ** (-at[f"dexp_{sex}"]))
-        frame[f"stiffness_exponent_{sex}"] = b0[s] + at[f"dexp_{sex}"]
-    frame["damping_factor"] = np.exp(at["log_c"] - centre["log_c"])
-    frame["sigma_model"] = saved["sigma_model"]
-    frame["tau"] = saved["tau"]
-    if "log_t_F" in at:
-        for sex in "FM":
-            frame[f"thickness_factor_{sex}"] = np.exp(at[f"log_t_{sex}"]
-                                                      - centre[f"log_t_{sex}"])
-        frame["jackknife_mass_fraction"] = float(cal.params.jackknife_mass_fraction) * \
-            np.exp(at["log_m_jk"])
-        frame["video_fall_velocity_m_s"] = float(cal.params.video_fall_velocity_m_s) * \
-            np.exp(at["log_v_video"])
-    if "log_beta" in at:
-        frame["densification_factor"] = np.exp(at["log_beta"])
-    if "power_n1" in at:
-        frame["power_exponent"] = 1.0 + at["power_n1"]
-    return _provenance(pd.DataFrame(frame), "NUTS draw",
-                       "; damping and thickness factors relative to the set's medians")
 
 
 def markdown(table):
@@ -346,7 +318,7 @@ def markdown(table):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m fitting.compare", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m fitting.jobs compare", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default="data", help="folder to write into")
     parser.add_argument("--work", default="out/compare", help="each model's results")
@@ -380,7 +352,3 @@ def main(argv=None):
         print(f"shipping {best} as {SET_NAME}", file=sys.stderr)
         ship(targets, work, best, folder, args)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

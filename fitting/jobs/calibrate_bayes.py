@@ -2,7 +2,7 @@
 calibration targets, its leave-one-study-out validation, and the shipped
 parameter set `hipjax-bayes` with its posterior draws.
 
-    python -m fitting.calibrate_bayes --data data
+    python -m fitting.jobs bayes --data data
 
 writes (into --data):
     parameters.csv rows of hipjax-bayes (posterior medians; the rest of the
@@ -27,10 +27,10 @@ import hipjax
 from hipjax import data, io
 from hipjax import posterior as hposterior
 
-from fitting import bayes
+from fitting import bayes, report
 
 SET_NAME = "hipjax-bayes"
-COMMAND = "python -m fitting.calibrate_bayes --data data"
+COMMAND = "python -m fitting.jobs bayes --data data"
 SOURCE = "hipjax Bayesian calibration to data/calibration_targets.csv"
 # NUTS per held-out fold: 4 x 100 draws after 150 warm-up (R-hat per fold in the
 # output), enough for the 5 % and 95 % predictive quantiles of a held-out target.
@@ -89,28 +89,6 @@ def damping_table(base_damping, factor):
     return _provenance(table, "posterior median damping factor")
 
 
-def predictive_check(cal, post, seed=0):
-    """Per target: the observed value, the model's median, and the 5-95 %
-    posterior predictive interval with each study's own effect."""
-    theta = bayes.theta_draws(post)
-    shift = post.flat("tau")[:, None] * post.flat("study_z")[:, cal.study]
-    values, pred = bayes.predictive(cal, theta, post.flat("sigma_model"),
-                                    post.flat("sigma_attenuation"), shift, seed=seed)
-    return _table(cal, values, pred)
-
-
-def _table(cal, values, pred):
-    low, high = np.quantile(pred, [0.05, 0.95], axis=0)
-    median = np.median(values, axis=0)
-    t = cal.targets
-    err = np.where(cal.log_target, 100 * (median - cal.value) / cal.value, median - cal.value)
-    return pd.DataFrame({"target_id": t["target_id"], "study": t["study"],
-                         "quantity": t["quantity"], "observed": cal.value,
-                         "predicted_median": median, "interval_05": low, "interval_95": high,
-                         "error": err, "error_unit": np.where(cal.log_target, "%", "pp"),
-                         "covered": (cal.value >= low) & (cal.value <= high)})
-
-
 class _Mode:
     """A MAP fit dressed as a posterior of n identical draws (the plug-in
     predictive: parameter uncertainty left out)."""
@@ -146,7 +124,7 @@ def validate(targets, *, progress=True, seed=0, contact="kelvin_voigt", method="
         shift = post.flat("tau")[:, None] * rng.standard_normal((len(theta), test.n_targets))
         values, pred = bayes.predictive(test, theta, post.flat("sigma_model"),
                                         post.flat("sigma_attenuation"), shift, seed=seed + k)
-        table = _table(test, values, pred)
+        table = report.table(test, values, pred)
         lau = np.asarray(bayes.predict(bayes.prepare(targets[held]), np.zeros(5)))
         table["lau2022"] = lau
         table["lau2022_error"] = np.where(test.log_target, 100 * (lau - test.value) / test.value,
@@ -177,7 +155,7 @@ def validation_summary(table):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m fitting.calibrate_bayes",
+    parser = argparse.ArgumentParser(prog="python -m fitting.jobs bayes",
                                      description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default="data", help="folder to write into")
@@ -233,7 +211,7 @@ def sample_and_ship(targets, folder, args):
                                   draws_with_peaks_reached=reached,
                                   draws_with_steps_covered=covered)
     io.write_csv(_provenance(summary), folder / "calibration_posterior.csv")
-    io.write_csv(_provenance(predictive_check(cal, post)), folder / "calibration_checks.csv")
+    io.write_csv(_provenance(report.predictive_check(cal, post)), folder / "calibration_checks.csv")
     rows, factor = parameter_rows(post, base)
     kept = pd.read_csv(folder / "parameters.csv", dtype=str, keep_default_na=False)
     kept = kept[kept["parameter_set"] != SET_NAME]
@@ -244,7 +222,3 @@ def sample_and_ship(targets, folder, args):
                  folder / f"damping_{SET_NAME}.csv")
     io.write_csv(draws_frame(post, base), folder / hposterior.draws_file(SET_NAME).name)
     print(post.summary.to_string(index=False), file=sys.stderr)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

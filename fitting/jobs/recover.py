@@ -1,12 +1,11 @@
-"""The two calibration jobs, as scripts that write their results to data/.
+"""Job 1, the recovery of the paper's damping: every interpretation of its
+open points fitted to Table 3's model column, the best one shipped.
 
-    python -m fitting.jobs recover      # Job 1: interpretation table + damping table
+    python -m fitting.jobs recover      # interpretation table + damping table
     python -m fitting.jobs recover --law nested --work A.csv   # a part, resumable
-    python -m fitting.jobs calibrate    # Job 2: refit to the experiments
 """
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -73,8 +72,8 @@ def ship_best(path, n_starts=6):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("job", choices=["recover", "calibrate"])
+    ap = argparse.ArgumentParser(prog="python -m fitting.jobs recover",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--starts", type=int, default=3)
     ap.add_argument("--law", action="append", choices=["nested", "stage"],
                     help="recover: only these spring laws (default both), then stop")
@@ -82,16 +81,9 @@ def main(argv=None):
                     help="recover: the resumable table of finished combinations")
     ap.add_argument("--ship", action="store_true", help="recover: ship the best combination")
     args = ap.parse_args(argv)
-    if args.job == "recover":
-        work = Path(args.work)
-        if not args.ship or args.law:
-            run_interpretations(work, args.law or ["nested", "stage"], args.starts)
-        if args.ship or not args.law:
-            ship_best(work, 2 * args.starts)
-    else:
-        from fitting import calibrate
-        calibrate.run(n_starts=args.starts)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    work = Path(args.work)
+    if not args.ship or args.law:
+        run_interpretations(work, args.law or ["nested", "stage"], args.starts)
+    if args.ship or not args.law:
+        ship_best(work, 2 * args.starts)
+    return 0

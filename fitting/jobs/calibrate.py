@@ -110,3 +110,15 @@ def _write_set(fitted, result, ci):
         "doi": "10.14716/ijtech.v13i5.5824", "obtained": "recovered-by-fit",
         "note": "recovered, not measured"} for s in "FM"])
     damping.to_csv(data.data_dir() / f"damping_{SET_NAME}.csv", index=False, float_format="%.6g")
+
+
+def main(argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m fitting.jobs calibrate",
+                                 description="Job 2: refit the tissue regressions to the "
+                                 "experiments (least squares), with leave-one-study-out checks")
+    ap.add_argument("--starts", type=int, default=3)
+    args = ap.parse_args(argv)
+    run(n_starts=args.starts)
+    return 0

@@ -20,7 +20,7 @@ import hipjax
 from hipjax import io, params as hparams
 
 from fitting import bayes, experiments
-from fitting.cli_fit import beside
+from fitting.cli.lsq import beside
 
 # Below these the chains have not mixed or explored enough to trust an
 # interval (the thresholds of Vehtari et al. 2021, doi:10.1214/20-BA1221).
@@ -230,8 +230,7 @@ def _posterior_parts(report, cal, post, base, args):
     az.summary, trace and pair plots beside the output."""
     import arviz as az
 
-    from fitting.calibrate_bayes import predictive_check
-    from fitting.compare import draws_table
+    from fitting.report import draws_table, predictive_check
 
     summary = post.summary
     report["posterior"] = json.loads(summary.to_json(orient="records"))
