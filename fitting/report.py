@@ -1,6 +1,6 @@
-"""Tables of a posterior that the command line and the data jobs share: the
-posterior predictive check per target, and the draws as hipjax.posterior
-reads them."""
+"""Tables of a posterior that the command line, the data jobs and the notebooks
+share: the posterior predictive check per target, the summary of a validation
+table per quantity, and the draws as hipjax.posterior reads them."""
 
 import numpy as np
 import pandas as pd
@@ -57,3 +57,17 @@ def draws_table(cal, theta, saved, median):
     if "power_n1" in at:
         frame["power_exponent"] = 1.0 + at["power_n1"]
     return pd.DataFrame(frame)
+
+
+def validation_summary(table):
+    """Median and max |error| per quantity for lau2022 and the calibration,
+    and the 90 % interval coverage."""
+    out = []
+    for q, part in table.groupby("quantity", sort=False):
+        out.append({"quantity": q, "n": len(part), "unit": part["error_unit"].iloc[0],
+                    "lau2022_median": float(np.median(np.abs(part["lau2022_error"]))),
+                    "lau2022_max": float(np.max(np.abs(part["lau2022_error"]))),
+                    "calibrated_median": float(np.median(np.abs(part["error"]))),
+                    "calibrated_max": float(np.max(np.abs(part["error"]))),
+                    "coverage_90": float(np.mean(part["covered"]))})
+    return pd.DataFrame(out)

@@ -75,6 +75,15 @@ def test_the_fitting_library_imports_neither_its_command_line_nor_its_jobs():
              if m.startswith(("fitting.cli", "fitting.jobs"))}
     found |= {(p.name, m) for p in (ROOT / "fitting" / "cli").glob("*.py") for m in _names(p)
               if m.startswith("fitting.jobs")}
+    # The notebooks are users: they import the library, never a job.
+    import json
+
+    for nb in (ROOT / "notebooks").glob("*.ipynb"):
+        for cell in json.loads(nb.read_text())["cells"]:
+            if cell["cell_type"] == "code":
+                text = "".join(cell["source"])
+                found |= {(nb.name, line) for line in text.splitlines()
+                          if "import" in line and "fitting.jobs" in line}
     assert not found
 
 

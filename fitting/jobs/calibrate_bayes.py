@@ -140,20 +140,6 @@ def validate(targets, *, progress=True, seed=0, contact="kelvin_voigt", method="
     return pd.concat(rows, ignore_index=True)
 
 
-def validation_summary(table):
-    """Median and max |error| per quantity for lau2022 and the calibration,
-    and the 90 % interval coverage."""
-    out = []
-    for q, part in table.groupby("quantity", sort=False):
-        out.append({"quantity": q, "n": len(part), "unit": part["error_unit"].iloc[0],
-                    "lau2022_median": float(np.median(np.abs(part["lau2022_error"]))),
-                    "lau2022_max": float(np.max(np.abs(part["lau2022_error"]))),
-                    "calibrated_median": float(np.median(np.abs(part["error"]))),
-                    "calibrated_max": float(np.max(np.abs(part["error"]))),
-                    "coverage_90": float(np.mean(part["covered"]))})
-    return pd.DataFrame(out)
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m fitting.jobs bayes",
                                      description=__doc__,
@@ -184,7 +170,7 @@ def main(argv=None):
         val = pd.concat([validate(targets, contact=c, method=args.validation)
                          for c in ("kelvin_voigt", "hunt_crossley")])
         io.write_csv(_provenance(val), folder / "calibration_validation.csv")
-        print(validation_summary(val).to_string(index=False), file=sys.stderr)
+        print(report.validation_summary(val).to_string(index=False), file=sys.stderr)
     return 0
 
 

@@ -33,8 +33,7 @@ from hipjax import data, io
 from hipjax import posterior as hposterior
 
 from fitting import bayes
-from fitting.jobs.calibrate_bayes import validation_summary
-from fitting.report import draws_table, table as _table
+from fitting.report import draws_table, table as _table, validation_summary
 
 SET_NAME = "hipjax-calibrated"
 COMMAND = "python -m fitting.jobs compare --data data"
