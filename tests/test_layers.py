@@ -101,3 +101,10 @@ def test_every_data_job_runs_through_the_one_entry(capsys):
     scripts = [p for p in (ROOT / "fitting").rglob("*.py") if p.name != "__main__.py"
                and any(line.startswith("if __name__ ==") for line in p.read_text().splitlines())]
     assert not scripts
+
+
+def test_compare_without_finished_models_says_so(tmp_path, capsys):
+    from fitting import jobs
+
+    assert jobs.main(["compare", "--work", str(tmp_path), "--report"]) == 2
+    assert "no finished model" in capsys.readouterr().err

@@ -332,6 +332,12 @@ def main(argv=None):
                         help="print the comparison of --work as Markdown; run nothing")
     args = parser.parse_args(argv)
     folder, work = Path(args.data), Path(args.work)
+    if (args.report or args.models == []) and not any(
+            (work / model_name(*m) / "done.json").exists() for m in MODELS):
+        print(f"python -m fitting.jobs compare: no finished model in {work} (a model's folder "
+              "holds done.json once it has run); run some with --models NAME",
+              file=sys.stderr)
+        return 2
     if args.report:
         table, _ = comparison(work, MODELS)
         print(markdown(table))
