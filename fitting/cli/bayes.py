@@ -20,7 +20,7 @@ import hipjax
 from hipjax import io, params as hparams
 
 from fitting import bayes, experiments
-from fitting.cli.lsq import beside
+from fitting.cli.lsq import beside, write_results
 
 # Below these the chains have not mixed or explored enough to trust an
 # interval (the thresholds of Vehtari et al. 2021, doi:10.1214/20-BA1221).
@@ -99,18 +99,8 @@ def run(args):
               "units": {"stiffness_coefficient": "kN/m (K = a * BMI^b)", "damping": "N s/m"}}
     if post is not None:
         _posterior_parts(report, cal, post, base, args)
-    plot = args.plot or (beside(args.output, ".parity.png") if args.output else None)
-    if plot:
-        _parity(residuals, plot)
-    text = json.dumps(report, indent=1, allow_nan=False)
-    if args.output:
-        io.write_text(text + "\n", args.output)
-        io.announce(args.output)
-        io.write_csv(residuals, beside(args.output, ".residuals.csv"))
-        io.announce(beside(args.output, ".residuals.csv"), "the residuals")
-        hparams.from_fit(args.output)  # the file must load as a parameter set
-    else:
-        print(text)
+    # the file must load as a parameter set
+    write_results(report, residuals, args, _parity, check=hparams.from_fit)
     return 0
 
 
@@ -161,13 +151,13 @@ def laplace_cov(cal, unconstrained, h=1e-4):
 def _identified(cal, sd, cov):
     """(identified, warnings): a parameter whose spread is its prior's, or a
     combination of them that the data leave as the prior has it."""
-    notes = []
+    notes, flagged = [], set()
     prior = np.array([bayes.PRIOR_SD[name] for name in cal.names])
     for name, s, p in zip(cal.names, sd, prior):
         if not np.isfinite(s) or s >= PRIOR_LIKE * p:
+            flagged.add(name)
             notes.append(f"{name}: its spread ({s:.3g}) is that of its prior ({p:g}): the "
                          "measurements do not identify it, the prior decides it")
-    flagged = {n.split(":")[0] for n in notes}
     for names, ratio in prior_like_directions(cal.names, cov, prior):
         if len(names) > 1 and not flagged & set(names):
             notes.append(f"{names} trade off: along one combination of them the spread is "

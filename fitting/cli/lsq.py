@@ -28,6 +28,25 @@ def beside(output, suffix):
     return str(path.with_name(path.stem + suffix))
 
 
+def write_results(report, residuals, args, parity, check=None):
+    """What every fit method writes: the parity plot (--plot, or beside
+    --output), the report as JSON to --output (with the residuals beside it;
+    check(path) then reads it back) or to stdout."""
+    plot = args.plot or (beside(args.output, ".parity.png") if args.output else None)
+    if plot:
+        parity(residuals, plot)
+    text = json.dumps(report, indent=1, allow_nan=False)
+    if not args.output:
+        print(text)
+        return
+    io.write_text(text + "\n", args.output)
+    io.announce(args.output)
+    io.write_csv(residuals, beside(args.output, ".residuals.csv"))
+    io.announce(beside(args.output, ".residuals.csv"), "the residuals")
+    if check is not None:
+        check(args.output)
+
+
 def run(args):
     if not args.fit:
         raise hipjax.InputError("--method lsq needs at least one --fit (stiffness, damping, "
@@ -89,17 +108,7 @@ def run(args):
         "units": {"stiffness_at_25": "kN/m (K at BMI 25)",
                   "stiffness_coefficient": "kN/m (K = a * BMI^b)", "damping": "N s/m"},
     }
-    plot = args.plot or (beside(args.output, ".parity.png") if args.output else None)
-    if plot:
-        _parity(residuals, plot)
-    text = json.dumps(report, indent=1, allow_nan=False)
-    if args.output:
-        io.write_text(text + "\n", args.output)
-        io.announce(args.output)
-        io.write_csv(residuals, beside(args.output, ".residuals.csv"))
-        io.announce(beside(args.output, ".residuals.csv"), "the residuals")
-    else:
-        print(text)
+    write_results(report, residuals, args, _parity)
     return 0
 
 
