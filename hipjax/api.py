@@ -235,30 +235,41 @@ def _validity_flags(flags, inputs, subjects, res, law=options.SPRING_LAW, change
     t_f = np.asarray(subjects.floor_thickness_m, float)
     c = np.asarray(inputs.damping_N_s_per_m, float)
     d, deflection = res.max_compression_m, res.max_floor_deflection_m
+    steps = np.asarray(res.time_step_s, float)
+
+    def each(template, *columns):
+        # One message per flagged row, formatted from Python floats (numpy
+        # scalars format several times slower, and a cohort may flag most rows).
+        return lambda rows: [template.format(*v) for v in
+                             zip(*(np.asarray(col, float)[rows].tolist() for col in columns))]
+
+    accuracy = ("floor fast mode not resolved at dt {:.2g} s: accuracy not guaranteed" +
+                ("" if change is None else
+                 "; the peak moves by {:.2g} % when the step is doubled"))
     checks = [
-        (unresolved, lambda i: f"floor fast mode not resolved at dt {res.time_step_s[i]:.2g} s: "
-                               "accuracy not guaranteed" + ("" if change is None else
-                               f"; the peak moves by {100 * change[i]:.2g} % when the step "
-                               "is doubled")),
-        (d > stt, lambda i: f"compression {1e3 * d[i]:.1f} mm exceeds the tissue thickness "
-                            f"{1e3 * stt[i]:.1f} mm"),
+        (unresolved, each(accuracy, steps, *(() if change is None else
+                                              (100 * np.asarray(change, float),)))),
+        (d > stt, each("compression {:.1f} mm exceeds the tissue thickness {:.1f} mm",
+                       1e3 * np.asarray(d, float), 1e3 * stt)),
         (~rigid & (deflection > t_f),
-         lambda i: f"floor deflection {1e3 * deflection[i]:.1f} mm exceeds the floor "
-                   f"thickness {1e3 * t_f[i]:.1f} mm"),
-        ((res.time_to_peak_s == 0) & (c > 0), lambda i: "peak at first contact (the damper's c v)"),
+         each("floor deflection {:.1f} mm exceeds the floor thickness {:.1f} mm",
+              1e3 * np.asarray(deflection, float), 1e3 * t_f)),
+        ((res.time_to_peak_s == 0) & (c > 0),
+         lambda rows: ["peak at first contact (the damper's c v)"] * len(rows)),
     ]
-    checks.append((tissue.past_cap(d, inputs, law),
-                   lambda i: "tissue bottomed out (compressed past "
-                             f"{100 * tissue.BOTTOM_CAP:.0f} % of the tissue under the "
-                             "bottoming onset): the law runs straight on there"))
+    bottomed = ("tissue bottomed out (compressed past "
+                f"{100 * tissue.BOTTOM_CAP:.0f} % of the tissue under the "
+                "bottoming onset): the law runs straight on there")
+    checks.append((tissue.past_cap(d, inputs, law), lambda rows: [bottomed] * len(rows)))
     if res.protector_bottomed_out is not None:
         checks.append((res.protector_bottomed_out,
-                       lambda i: f"protector bottomed out (compressed "
-                                 f"{1e3 * res.max_protector_compression_m[i]:.1f} mm): past the "
-                                 "range of its law"))
-    for mask, message in checks:
-        for i in np.flatnonzero(mask):
-            flags.setdefault(int(i), []).append(message(i))
+                       each("protector bottomed out (compressed {:.1f} mm): past the "
+                            "range of its law", 1e3 * np.asarray(res.max_protector_compression_m,
+                                                                 float))))
+    for mask, messages in checks:
+        rows = np.flatnonzero(mask)
+        for i, message in zip(rows.tolist(), messages(rows)):
+            flags.setdefault(i, []).append(message)
 
 
 def trajectory(frame, **options_of_predict):

@@ -135,15 +135,20 @@ def from_names(names, path=None) -> ProtectorInputs:
     """ProtectorInputs of catalogue names, one per row ('none' or '': no protector)."""
     known = catalogue(path)
     canonical = {k.lower(): k for k in known}
+    # Each distinct name is resolved once; rows take theirs by index.
+    distinct, index = np.unique(np.asarray(names, dtype=object).astype(str),
+                                return_inverse=True)
+    index = index.reshape(-1)
     # names are matched without regard to case, as floor names are
-    names = [canonical.get(str(x).strip().lower(), str(x).strip()) for x in names]
-    names = [NONE if x.lower() == NONE else x for x in names]
-    unknown = sorted({x for x in names if x not in known and x not in ("", NONE)})
+    resolved = [canonical.get(x.strip().lower(), x.strip()) for x in distinct]
+    resolved = [NONE if x.lower() == NONE else x for x in resolved]
+    unknown = sorted({x for x in resolved if x not in known and x not in ("", NONE)})
     if unknown:
         raise ValueError(f"unknown protector(s) {unknown}; protectors are "
                          f"{[NONE] + list(known)}")
-    present = np.array([x in known for x in names])
-    fields = {f: np.array([known[x][f] if x in known else ABSENT[f] for x in names])
+    present = np.array([x in known for x in resolved], bool)[index]
+    fields = {f: np.array([known[x][f] if x in known else ABSENT[f] for x in resolved],
+                          float)[index]
               for f in ABSENT}
     return make(present, **fields)
 
