@@ -1,7 +1,8 @@
 """Job: the model comparison the data decide. Each tissue law (nested, bottoming,
 power), with and without the input sub-models calibrated (soft-tissue
 thickness per sex, the jack-knife's effective-mass fraction, the video
-fall's velocity), is sampled on data/calibration_targets.csv (NUTS), scored
+fall's velocity), under Kelvin-Voigt damping (and the nested law with inputs
+under Hunt-Crossley damping too), is sampled on data/calibration_targets.csv (NUTS), scored
 by PSIS-LOO (ArviZ: elpd with its standard error, az.compare) and by
 leave-one-study-out prediction (the posterior mode of the other studies,
 a plug-in predictive with the model's error scales), and checked on a
@@ -38,15 +39,21 @@ from fitting.report import draws_table, table as _table, validation_summary
 SET_NAME = "hipjax-calibrated"
 COMMAND = "python -m fitting.jobs compare --data data"
 SOURCE = "hipjax model comparison on data/calibration_targets.csv"
-MODELS = tuple((law, inputs) for inputs in (True, False)
-               for law in ("nested", "bottoming", "power"))
+# (law, inputs, contact): every law with and without the input sub-models,
+# under the paper's Kelvin-Voigt damping; and the nested law with inputs under
+# Hunt-Crossley damping (hipjax.tissue.CONTACTS), whose force starts from zero
+# at first contact instead of jumping by c v.
+KV, HC = "kelvin_voigt", "hunt_crossley"
+MODELS = tuple((law, inputs, KV) for inputs in (True, False)
+               for law in ("nested", "bottoming", "power")) + (("nested", True, HC),)
 # The standing-fall cohort of the compression check: 400 adults, 1.5-1.9 m,
 # BMI 18-35, both sexes, rigid floor; jack-knife falls, and video falls.
 COHORT_SIZE = 400
 
 
-def model_name(law, inputs):
-    return f"{law}+inputs" if inputs else law
+def model_name(law, inputs, contact=KV):
+    name = f"{law}+inputs" if inputs else law
+    return name if contact == KV else f"{name}+{contact}"
 
 
 def cohort(seed=3):
@@ -79,7 +86,7 @@ class _Mode:
         return np.full(self.n, float(np.asarray(self.values[name])))
 
 
-def validate(targets, law, inputs, *, seed=0, progress=True):
+def validate(targets, law, inputs, contact=KV, *, seed=0, progress=True):
     """Leave one study out: the posterior mode on the other studies, the
     held-out study's targets predicted with a new study effect and the
     model's error scales; lau2022 (the paper's model) on the same targets."""
@@ -87,9 +94,9 @@ def validate(targets, law, inputs, *, seed=0, progress=True):
     for k, study in enumerate(dict.fromkeys(targets["study"])):
         t0 = time.perf_counter()
         held = (targets["study"] == study).to_numpy()
-        train = bayes.prepare(targets[~held], law=law, inputs=inputs)
+        train = bayes.prepare(targets[~held], law=law, inputs=inputs, contact=contact)
         mode = _Mode(bayes.map_fit(train)[0])
-        test = bayes.prepare(targets[held], law=law, inputs=inputs)
+        test = bayes.prepare(targets[held], law=law, inputs=inputs, contact=contact)
         theta = np.stack([mode.flat(n) for n in test.names], axis=1)
         rng = np.random.default_rng(seed + k)
         shift = mode.flat("tau")[:, None] * rng.standard_normal((len(theta), test.n_targets))
@@ -105,25 +112,25 @@ def validate(targets, law, inputs, *, seed=0, progress=True):
         table["lau2022"] = lau
         table["lau2022_error"] = np.where(test.log_target, 100 * (lau - test.value) / test.value,
                                           lau - test.value)
-        table["model"] = model_name(law, inputs)
+        table["model"] = model_name(law, inputs, contact)
         rows.append(table)
         if progress:
-            print(f"  {model_name(law, inputs)}: held out {study} ({held.sum()} targets), "
+            print(f"  {model_name(law, inputs, contact)}: held out {study} ({held.sum()} targets), "
                   f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return pd.concat(rows, ignore_index=True)
 
 
-def run_model(targets, law, inputs, work, args):
+def run_model(targets, law, inputs, contact, work, args):
     """Sample, score and validate one model; its results under `work`."""
     import arviz as az
 
-    name = model_name(law, inputs)
+    name = model_name(law, inputs, contact)
     folder = work / name
     if (folder / "done.json").exists():
         return
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    cal = bayes.prepare(targets, law=law, inputs=inputs)
+    cal = bayes.prepare(targets, law=law, inputs=inputs, contact=contact)
     post = bayes.sample(cal, chains=args.chains, draws=args.draws, warmup=args.warmup,
                         workers=args.workers, progress=sys.stderr.isatty())
     idata = bayes.inference_data(post.calibration, post)
@@ -134,14 +141,15 @@ def run_model(targets, law, inputs, work, args):
     params = bayes.parameter_set_at(post.calibration, median, SET_NAME)
     check = compression_check(params)
     reached, covered = bayes.plan_check(post.calibration, theta)
-    val = validate(targets, law, inputs)
+    val = validate(targets, law, inputs, contact)
     val.to_csv(folder / "validation.csv", index=False)
     summary = post.summary
     summary.to_csv(folder / "summary.csv", index=False)
     np.savez(folder / "draws.npz", theta=theta, names=np.array(post.calibration.names),
              **{k: post.flat(k) for k in ("sigma_model", "tau", "sigma_attenuation")
                 if k in post.samples})
-    result = {"model": name, "law": law, "inputs": inputs, "elpd_loo": float(loo.elpd_loo),
+    result = {"model": name, "law": law, "inputs": inputs, "contact": contact,
+              "elpd_loo": float(loo.elpd_loo),
               "elpd_loo_se": float(loo.se), "p_loo": float(loo.p_loo),
               "pareto_k_above_0.7": int(np.sum(np.asarray(loo.pareto_k) > 0.7)),
               "sampling_time_s": post.sampling_time_s, "wall_time_s": time.perf_counter() - t0,
@@ -162,8 +170,8 @@ def comparison(work, models):
     import arviz as az
 
     results, idatas, vals = [], {}, []
-    for law, inputs in models:
-        folder = work / model_name(law, inputs)
+    for model in models:
+        folder = work / model_name(*model)
         if not (folder / "done.json").exists():
             continue
         results.append(json.loads((folder / "done.json").read_text()))
@@ -178,6 +186,7 @@ def comparison(work, models):
                                            "energy_stiffness"))]
         row = {k: r[k] for k in ("model", "law", "inputs", "elpd_loo", "elpd_loo_se",
                                  "p_loo", "pareto_k_above_0.7")}
+        row["contact"] = r.get("contact", KV)
         row["parameters"] = len(r["median"])
         if ranked is not None:
             row.update(rank=int(ranked.loc[r["model"], "rank"]),
@@ -231,8 +240,8 @@ def ship(targets, work, name, folder, args):
     parameters.csv and parameter_sets.csv, its damping table and draws."""
     import arviz as az
 
-    law, inputs = next((lw, i) for lw, i in MODELS if model_name(lw, i) == name)
-    cal = bayes.prepare(targets, law=law, inputs=inputs)
+    law, inputs, contact = next(m for m in MODELS if model_name(*m) == name)
+    cal = bayes.prepare(targets, law=law, inputs=inputs, contact=contact)
     saved = np.load(work / name / "draws.npz")
     theta = saved["theta"]
     median = np.median(theta, axis=0)
@@ -344,8 +353,8 @@ def main(argv=None):
         return 0
     targets = data.load_calibration_targets()
     models = [m for m in MODELS if args.models is None or model_name(*m) in args.models]
-    for law, inputs in models:
-        run_model(targets, law, inputs, work, args)
+    for law, inputs, contact in models:
+        run_model(targets, law, inputs, contact, work, args)
     table, val = comparison(work, MODELS)
     io.write_csv(_provenance(table, "leave-one-study-out and PSIS-LOO"),
                  folder / "model_comparison.csv")
