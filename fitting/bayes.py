@@ -150,10 +150,11 @@ class Calibration:
         return tuple(out)
 
 
-def prepare(targets, parameter_set="lau2022", *, dt=None, contact=options.CONTACT,
+def prepare(targets, parameter_set="lau2022", *, dt=None, contact=None,
             fine_relax=FINE_RELAX, law=None, inputs=False):
     """A Calibration of a targets frame (data/calibration_targets.csv's schema),
-    under the tissue contact law `contact` (hipjax.tissue.CONTACTS), at the
+    under the tissue contact law `contact` (hipjax.tissue.CONTACTS; default:
+    the parameter set's), at the
     time step dt (default CALIBRATION_DT_S) and, for light floors, the step
     fine_relax levels coarser than the general criterion's (0: that step).
     law: the tissue's spring law (default: the parameter set's); inputs:
@@ -169,6 +170,7 @@ def prepare(targets, parameter_set="lau2022", *, dt=None, contact=options.CONTAC
     bmi = np.asarray(tissue.bmi(np.asarray(subjects.height_m), np.asarray(subjects.mass_kg)))
     dt = CALIBRATION_DT_S if dt is None else float(dt)
     law = options.parse(options.SpringLaw, law or params.spring_law, "spring_law").value
+    contact = options.parse(options.Contact, contact or params.contact, "contact").value
     if law in ("bottoming", "power"):
         # The bottoming term's starting steepness: beta = 1 (log_beta's prior median).
         inputs = inputs._replace(densification_factor=jnp.ones_like(inputs.thickness_m))

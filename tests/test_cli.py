@@ -254,10 +254,25 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     src = tmp_path / "targets.csv"
     small.to_csv(src, index=False)
     fit_map, fit_nuts = tmp_path / "map.json", tmp_path / "post.json"
-    assert cli.main(["fit", "--method", "map", "--input", str(src), "--output",
-                     str(fit_map)]) == 0
+    # Flags a method does not use are refused, by name, before any work.
+    capsys.readouterr()
+    assert cli.main(["fit", "--method", "lsq", "--input", str(src), "--fit", "stiffness",
+                     "--contact", "hunt_crossley"]) == 2
+    assert "--contact: not used by --method lsq" in capsys.readouterr().err
+    assert cli.main(["fit", "--method", "map", "--input", str(src), "--starts", "2"]) == 2
+    assert "--starts: not used by --method map" in capsys.readouterr().err
+    # MAP under Hunt-Crossley damping: the result file carries its contact, and
+    # predict with that file runs under it (NUTS below runs Kelvin-Voigt).
+    assert cli.main(["fit", "--method", "map", "--contact", "hunt_crossley", "--input",
+                     str(src), "--output", str(fit_map)]) == 0
     report = json.loads(fit_map.read_text())
     assert report["method"] == "map" and "draws" not in report
+    assert report["contact"] == "hunt_crossley"
+    # 4 targets for 5 coefficients: not identified, and the curvature at this
+    # mode leaves some interval unbounded, written as null (JSON has no inf).
+    assert report["identified"] is False
+    assert None in sum(report["intervals95"].values(), [])
+    assert hipjax.load_parameter_set(str(fit_map)).contact == "hunt_crossley"
     assert "physical coefficients for 4 targets" in " ".join(report["warnings"])
     assert cli.main(["fit", "--method", "nuts", "--input", str(src), "--chains", "2",
                      "--draws", "40", "--warmup", "40", "--workers", "1",

@@ -20,7 +20,7 @@ import hipjax
 from hipjax import io, params as hparams
 
 from fitting import bayes, experiments
-from fitting.cli.lsq import beside, write_results
+from fitting.cli.lsq import _finite, beside, write_results
 
 # Below these the chains have not mixed or explored enough to trust an
 # interval (the thresholds of Vehtari et al. 2021, doi:10.1214/20-BA1221).
@@ -45,9 +45,11 @@ def run(args):
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     base = hipjax.load_parameter_set(args.parameter_set or "lau2022")
-    cal = bayes.prepare(targets, base, law=args.law, inputs=bool(args.inputs))
+    cal = bayes.prepare(targets, base, law=args.law, contact=args.contact,
+                        inputs=bool(args.inputs))
     print(f"{args.method}: {cal.n_targets} measurements of {len(cal.studies)} stud(ies), law "
-          f"{cal.law}{', input sub-models calibrated' if args.inputs else ''}; parameters "
+          f"{cal.law}, contact {cal.contact}"
+          f"{', input sub-models calibrated' if args.inputs else ''}; parameters "
           f"{list(cal.names)}", file=sys.stderr, flush=True)
     if args.method == "map":
         print("map: L-BFGS on the posterior's log density...", file=sys.stderr, flush=True)
@@ -89,8 +91,9 @@ def run(args):
               "spring_law": cal.law, "contact": cal.contact,
               "parameters": fitted,
               "coefficients": {n: float(v) for n, v in zip(cal.names, theta)},
-              "intervals95": {n: [float(a), float(b)] for n, a, b in zip(cal.names, lows,
-                                                                          highs)},
+              # null: unbounded (the curvature at the mode is not positive there)
+              "intervals95": {n: [_finite(a), _finite(b)] for n, a, b in zip(cal.names, lows,
+                                                                             highs)},
               "error_scales": scales, "identified": identified,
               "priors_sd": {n: bayes.PRIOR_SD[n] for n in cal.names},
               "targets": int(cal.n_targets), "studies": list(cal.studies),

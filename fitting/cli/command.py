@@ -10,8 +10,8 @@ from hipjax.commands._common import number
 
 # Flags that only some methods use: each refused, by name, with the others.
 ONLY = {"lsq": ("fit", "loss", "starts", "bmi_classes"),
-        "map": ("law", "inputs"),
-        "nuts": ("law", "inputs", "chains", "draws", "warmup", "workers")}
+        "map": ("law", "contact", "inputs"),
+        "nuts": ("law", "contact", "inputs", "chains", "draws", "warmup", "workers")}
 
 
 def add_command(sub, make_parser, sets):
@@ -47,6 +47,9 @@ def add_command(sub, make_parser, sets):
     f.add_argument("--law", default=None, choices=["nested", "bottoming", "power"],
                    type=str.lower, help="map, nuts: the tissue law calibrated (the parameter "
                    "set's if not given)")
+    f.add_argument("--contact", default=None, choices=["kelvin_voigt", "hunt_crossley"],
+                   type=str.lower, help="map, nuts: the tissue's damping law, Kelvin-Voigt c d' "
+                   "or Hunt-Crossley (c / STT) d d' (the parameter set's if not given)")
     f.add_argument("--inputs", action="store_true", default=None,
                    help="map, nuts: calibrate the input sub-models too (thickness per sex, the "
                         "jack-knife's effective-mass fraction, the video fall's velocity)")
