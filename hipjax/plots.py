@@ -52,6 +52,41 @@ def parity(measured, predicted, *, labels=None, band=0.2, title="Predicted vs me
     return fig
 
 
+def fit_errors(residuals, *, band=0.2, title="Fitted against measured, per target"):
+    """The residuals of a fit whose targets have different units (columns
+    target_id, quantity, error, error_unit as `hipjax fit --method map|nuts`
+    writes them): relative errors in % on one panel (with a +-band), absolute
+    errors (attenuations, in percentage points) on another, one row per
+    target, grouped by quantity."""
+    r = residuals.reset_index(drop=True)
+    relative = (r["error_unit"] == "relative").to_numpy()
+    panels = [(relative, "relative error (%)", 100.0),
+              (~relative, "absolute error (percentage points)", 1.0)]
+    panels = [p for p in panels if p[0].any()]
+    heights = [max(int(p[0].sum()), 2) for p in panels]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8.0, 1.4 + 0.22 * sum(heights)),
+                             gridspec_kw={"height_ratios": heights}, squeeze=False)
+    for ax, (mask, label, scale) in zip(axes[:, 0], panels):
+        part = r[mask].sort_values(["quantity", "target_id"], kind="stable")
+        y = np.arange(len(part))
+        if scale == 100.0:
+            ax.axvspan(-100 * band, 100 * band, color="0.88", label=f"±{100 * band:.0f} %")
+        ax.axvline(0.0, color="k", lw=1)
+        for (quantity, rows), marker in zip(part.groupby("quantity", sort=False),
+                                            "osD^v<>p"):
+            at = y[np.isin(part.index, rows.index)]
+            ax.plot(scale * rows["error"].to_numpy(float), at, marker, ls="none",
+                    label=quantity.replace("_", " "))
+        ax.set_yticks(y, part["target_id"].astype(str), fontsize=7)
+        ax.invert_yaxis()
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3, axis="x")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axes[0, 0].set_title(title)
+    fig.tight_layout()
+    return fig
+
+
 def attenuation_bars(floors, series, ranges=None, *, title="Force attenuation vs rigid floor"):
     """series: dict name -> (n_floors,) in %; ranges: (n_floors, 2) in %."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))

@@ -268,6 +268,7 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     report = json.loads(fit_map.read_text())
     assert report["method"] == "map" and "draws" not in report
     assert report["contact"] == "hunt_crossley"
+    assert (tmp_path / "map.parity.png").stat().st_size > 10_000
     # 4 targets for 5 coefficients: not identified, and the curvature at this
     # mode leaves some interval unbounded, written as null (JSON has no inf).
     assert report["identified"] is False

@@ -122,3 +122,30 @@ def test_bad_targets_are_refused(tmp_path):
     bad.to_csv(path, index=False)
     with pytest.raises(hipjax.InputError, match="male_fraction"):
         data.load_calibration_targets(path)
+
+
+def test_the_fit_error_plot_puts_each_target_at_its_own_error():
+    # Targets in different units share the error axis: relative errors in %,
+    # attenuations in percentage points on their own panel.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from hipjax import plots
+
+    residuals = pd.DataFrame({
+        "target_id": ["f1", "k1", "a1", "f2"],
+        "quantity": ["peak_force", "secant_stiffness", "attenuation", "peak_force"],
+        "error": [0.10, -0.25, 1.5, 0.05],
+        "error_unit": ["relative", "relative", "absolute", "relative"]})
+    fig = plots.fit_errors(residuals)
+    top, bottom = fig.axes[0], fig.axes[1]
+    placed = {}
+    for ax in (top, bottom):
+        names = [t.get_text() for t in ax.get_yticklabels()]
+        for line in ax.lines:
+            x, y = line.get_xdata(), line.get_ydata()
+            if len(x) and line.get_linestyle() == "None":
+                for xi, yi in zip(x, y):
+                    placed[names[int(yi)]] = float(xi)
+    assert placed == pytest.approx({"f1": 10.0, "f2": 5.0, "k1": -25.0, "a1": 1.5})
+    assert [t.get_text() for t in bottom.get_yticklabels()] == ["a1"]

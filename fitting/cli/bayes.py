@@ -266,10 +266,9 @@ def _posterior_parts(report, cal, post, base, args):
 def _parity(residuals, path):
     from hipjax import plots
 
-    measured = residuals["measured"].to_numpy()[:, None] * np.ones((1, 2))
-    plots.save(plots.parity(measured, {"fitted": residuals["fitted"].to_numpy()},
-                            labels=list(residuals["target_id"].astype(str)),
-                            title="Fitted against measured (each in its unit)"), path)
+    # The targets mix forces, stiffnesses, thicknesses and attenuations: their
+    # errors, not their values, share an axis.
+    plots.save(plots.fit_errors(residuals), path)
     io.announce(path)
 
 
