@@ -60,16 +60,17 @@ def fit_errors(residuals, *, band=0.2, title="Fitted against measured, per targe
     target, grouped by quantity."""
     r = residuals.reset_index(drop=True)
     relative = (r["error_unit"] == "relative").to_numpy()
-    panels = [(relative, "relative error (%)", 100.0),
-              (~relative, "absolute error (percentage points)", 1.0)]
+    # (rows, axis label, scale to the axis unit, band shown)
+    panels = [(relative, "relative error (%)", 100.0, True),
+              (~relative, "absolute error (percentage points)", 1.0, False)]
     panels = [p for p in panels if p[0].any()]
     heights = [max(int(p[0].sum()), 2) for p in panels]
     fig, axes = plt.subplots(len(panels), 1, figsize=(8.0, 1.4 + 0.22 * sum(heights)),
                              gridspec_kw={"height_ratios": heights}, squeeze=False)
-    for ax, (mask, label, scale) in zip(axes[:, 0], panels):
+    for ax, (mask, label, scale, banded) in zip(axes[:, 0], panels):
         part = r[mask].sort_values(["quantity", "target_id"], kind="stable")
         y = np.arange(len(part))
-        if scale == 100.0:
+        if banded:
             ax.axvspan(-100 * band, 100 * band, color="0.88", label=f"±{100 * band:.0f} %")
         ax.axvline(0.0, color="k", lw=1)
         for (quantity, rows), marker in zip(part.groupby("quantity", sort=False),

@@ -6,6 +6,7 @@ Only argparse here: the fit itself (fitting.cli.lsq, fitting.cli.bayes, which
 load JAX and the calibration) is imported when the command runs.
 """
 
+from hipjax import options
 from hipjax.commands._common import number
 
 # Flags that only some methods use: each refused, by name, with the others.
@@ -47,7 +48,7 @@ def add_command(sub, make_parser, sets):
     f.add_argument("--law", default=None, choices=["nested", "bottoming", "power"],
                    type=str.lower, help="map, nuts: the tissue law calibrated (the parameter "
                    "set's if not given)")
-    f.add_argument("--contact", default=None, choices=["kelvin_voigt", "hunt_crossley"],
+    f.add_argument("--contact", default=None, choices=options.values(options.Contact),
                    type=str.lower, help="map, nuts: the tissue's damping law, Kelvin-Voigt c d' "
                    "or Hunt-Crossley (c / STT) d d' (the parameter set's if not given)")
     f.add_argument("--inputs", action="store_true", default=None,

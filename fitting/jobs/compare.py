@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 import hipjax
-from hipjax import data, io
+from hipjax import data, io, options
 from hipjax import posterior as hposterior
 
 from fitting import bayes
@@ -43,7 +43,7 @@ SOURCE = "hipjax model comparison on data/calibration_targets.csv"
 # under the paper's Kelvin-Voigt damping; and the nested law with inputs under
 # Hunt-Crossley damping (hipjax.tissue.CONTACTS), whose force starts from zero
 # at first contact instead of jumping by c v.
-KV, HC = "kelvin_voigt", "hunt_crossley"
+KV, HC = options.Contact.KELVIN_VOIGT.value, options.Contact.HUNT_CROSSLEY.value
 MODELS = tuple((law, inputs, KV) for inputs in (True, False)
                for law in ("nested", "bottoming", "power")) + (("nested", True, HC),)
 # The standing-fall cohort of the compression check: 400 adults, 1.5-1.9 m,
