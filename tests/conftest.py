@@ -5,6 +5,16 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+# JAX's persistent compilation cache, shared by both pytest-xdist workers and by
+# every process a test starts (the CLI, notebook kernels, sampler workers): a
+# function compiled once in the run is read back instead of compiled again. The
+# cached executables are XLA's own output for the same program, keyed by the
+# program and the compile options, so the tests check the same code. A clean
+# clone starts with an empty cache; set JAX_COMPILATION_CACHE_DIR to move it.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
 import hipjax  # noqa: E402,F401  (switches on float64 before any test builds arrays)
 
 
