@@ -75,6 +75,15 @@ def _rows(tree, start, stop):
     return jax.tree.map(lambda x: x[start:stop], tree)
 
 
+def small_size(n):
+    """The padded size of a small batch of n subjects: the next power of two
+    or 1.5 times one (n itself below 4)."""
+    if n < 4:
+        return n if n < 3 else 4
+    power = 1 << (n - 1).bit_length()
+    return power * 3 // 4 if n <= power * 3 // 4 else power
+
+
 def _pad(inputs, size):
     n = _length(inputs)
     if n == size:
@@ -110,9 +119,13 @@ def map_chunked(fn, inputs, *, chunk_size=DEFAULT_CHUNK, devices=None, progress=
 def _local(fn, inputs, chunk_size, devices, show):
     n = _length(inputs)
     if n <= SMALL_BATCH and n <= chunk_size:
-        # One call, unpadded: padding a handful of subjects to a full chunk
-        # would cost more than the dispatch it saves.
-        return jax.tree.map(np.asarray, fn(jax.device_put(inputs, devices[0])))
+        # One call, padded only to the next of 1, 2, 4, 6, 8, 12, 16, 24, ...
+        # (a full chunk would cost more than the dispatch it saves): one
+        # compilation serves every batch up to that size, for at most 1.5x
+        # the rows above 8 subjects.
+        size = min(small_size(n), chunk_size)
+        out = fn(jax.device_put(_pad(inputs, size), devices[0]))
+        return jax.tree.map(lambda x: np.asarray(x)[:n], out)
     # As few calls as chunk_size allows, balanced: 10,000 subjects on 2 devices
     # at chunk 4,096 run as 2 calls of 2 x 2,560, not 2 x 4,096 (64 % padding).
     # Rounding to CHUNK_ROUND keeps the number of distinct shapes (compilations) small.

@@ -97,6 +97,44 @@ def parabola_vertex(f0, t0, f_before, f_after, last, dt):
             jnp.where(ok, t0 - dt * slope / safe, t0))
 
 
+def exits_early(cfg) -> bool:
+    """The loop stops each batch when its subjects have unloaded (a while
+    loop of EXIT_BLOCK-step blocks), so the step count need not be a number
+    of the program (see `Timed`)."""
+    return bool(cfg.early_exit and not cfg.fixed_length and not cfg.trajectory
+                and cfg.n_steps % EXIT_BLOCK == 0)
+
+
+class Timed:
+    """A StepConfig whose dt (and, for a loop that `exits_early`, n_steps)
+    are values of the traced program, the other fields the static cfg's. dt
+    comes as a Python float passed to jit, so weakly typed: `0.25 * dt * dt`
+    is computed in float64 and meets a float32 array as the same constant a
+    static dt gives. One compiled kernel then serves every step level (and
+    every end time of an early-exit loop)."""
+
+    __slots__ = ("_cfg", "dt", "n_steps")
+
+    def __init__(self, cfg, dt, n_steps):
+        self._cfg, self.dt, self.n_steps = cfg, dt, n_steps
+
+    def __getattr__(self, name):
+        return getattr(self._cfg, name)
+
+
+def split_timed(cfg):
+    """(static cfg, dt or None): for a custom_jvp, whose static argument may
+    hold no traced value, a Timed's dt goes as an argument of its own."""
+    if isinstance(cfg, Timed):
+        return cfg._cfg, cfg.dt
+    return cfg, None
+
+
+def joined_timed(cfg, dt):
+    """split_timed undone (the step count is not needed inside a step)."""
+    return cfg if dt is None else Timed(cfg, dt, cfg.n_steps)
+
+
 def run(system, cfg) -> Results:
     """Integrate `system` from first contact to cfg.n_steps * cfg.dt, or with
     cfg.early_exit until it has unloaded (compression below UNLOADED of a
@@ -132,8 +170,9 @@ def run(system, cfg) -> Results:
     carry0 = (state0, _start(obs0))
     n_blocks = cfg.n_steps // EXIT_BLOCK
     out = None
-    if cfg.early_exit and cfg.n_steps % EXIT_BLOCK == 0:
-        if cfg.fixed_length or cfg.trajectory:
+    counted = not isinstance(cfg.n_steps, jax.Array)  # else traced: exits_early
+    if not counted or (cfg.early_exit and cfg.n_steps % EXIT_BLOCK == 0):
+        if counted and (cfg.fixed_length or cfg.trajectory):
             # Every block runs; the results stay where they were when the
             # subject unloaded (the while loop's stop, in a form reverse-mode
             # AD can pass, and with the whole curve recorded).
@@ -188,9 +227,13 @@ def run(system, cfg) -> Results:
     )
 
 
-def simulate(p, cfg, protector=None) -> Results:
+def simulate(p, cfg, protector=None, dt=None, n_steps=None) -> Results:
     """One subject (vmap it for a batch): the two-mass model (hipjax.newmark),
-    or with cfg.layered the stack with a protector (hipjax.stack)."""
+    or with cfg.layered the stack with a protector (hipjax.stack). dt and
+    n_steps, where given, replace cfg's as traced values (`Timed`; n_steps
+    only for a loop that `exits_early`)."""
+    if dt is not None:
+        cfg = Timed(cfg, dt, cfg.n_steps if n_steps is None else n_steps)
     if cfg.layered:
         from hipjax.stack import Stack
 

@@ -177,10 +177,16 @@ def _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg):
     return jnp.where(touching, q, known)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _solve_q(cfg, q0, d0, r0, known, p, sc, alpha, seg):
     """The root of R(q): in closed form where the law is piecewise linear
     (closed_form), else cfg.newton_iterations Newton steps from q0."""
+    static, dt = loop.split_timed(cfg)
+    return _solve_q_at(static, dt, q0, d0, r0, known, p, sc, alpha, seg)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _solve_q_at(cfg, dt, q0, d0, r0, known, p, sc, alpha, seg):
+    cfg = loop.joined_timed(cfg, dt)
     if closed_form(cfg):
         return _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg)
     q = q0
@@ -190,7 +196,7 @@ def _solve_q(cfg, q0, d0, r0, known, p, sc, alpha, seg):
     return q
 
 
-@_solve_q.defjvp
+@_solve_q_at.defjvp
 def _solve_q_jvp(cfg, primals, tangents):
     """Implicit differentiation: dq = -(dR at fixed q) / (dR/dq).
 
@@ -200,13 +206,14 @@ def _solve_q_jvp(cfg, primals, tangents):
     past the input range; tests compare against finite differences of the
     discrete model). One tangent of R per step instead of
     one per Newton iteration, and none of the iteration's division; the guess
-    q0 gets no derivative.
+    q0 gets no derivative, nor dt (a setting, not an input).
     """
-    q = _solve_q(cfg, *primals)
-    (_, d0, r0, known, p, sc, alpha, _), (_, td0, tr0, tknown, tp, tsc, talpha, _) = \
+    q = _solve_q_at(cfg, *primals)
+    (dt, _, d0, r0, known, p, sc, alpha, _), (_, _, td0, tr0, tknown, tp, tsc, talpha, _) = \
         primals, tangents
+    timed = loop.joined_timed(cfg, dt)
     (_, slope), (dr, _) = jax.jvp(
-        lambda *args: _residual(cfg, q, *args), (d0, r0, known, p, sc, alpha),
+        lambda *args: _residual(timed, q, *args), (d0, r0, known, p, sc, alpha),
         (td0, tr0, tknown, tp, tsc, talpha))
     return q, -dr / slope
 

@@ -39,7 +39,12 @@ STEP_BUCKET = 256  # n_steps is rounded up to a multiple of this: fewer recompil
 GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
                    "damping_N_s_per_m", "thickness_m", "floor_stiffness_N_per_m")
 
-_batched = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0)), static_argnums=1)
+# The kernels take dt as an argument (and early-exit ones the step count):
+# one compilation per option set and batch shape serves every step level and
+# end time (loop.Timed).
+_batched = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None)), static_argnums=1)
+_batched_timed = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None, None)),
+                         static_argnums=1)
 
 # Forward mode, 4 fields, 2,048 subjects, relative to the unroll-4 forward pass:
 # 28.6x with unroll 4 (XLA fuses the tangent chain across the unrolled steps
@@ -121,7 +126,20 @@ def kernel(inputs: ModelInputs, cfg: StepConfig, protector=None) -> Results:
     """One compiled, vmapped call for every subject of one group, all at cfg
     (the two-mass model, or with cfg.layered the stack with `protector`).
     Traceable; `run` calls it once per group of a plan."""
-    return _batched(inputs, cfg, protector if cfg.layered else None)
+    pads = protector if cfg.layered else None
+    static, dt, n_steps = _timed(cfg)
+    if n_steps is None:
+        return _batched(inputs, static, pads, dt)
+    return _batched_timed(inputs, static, pads, dt, n_steps)
+
+
+def _timed(cfg: StepConfig):
+    """(cfg with dt and, for a loop that exits early, n_steps set to
+    placeholders; dt; n_steps or None): what of cfg the kernels take as
+    run-time values (loop.Timed)."""
+    if loop.exits_early(cfg):
+        return cfg._replace(dt=1.0, n_steps=loop.EXIT_BLOCK), float(cfg.dt), int(cfg.n_steps)
+    return cfg._replace(dt=1.0), float(cfg.dt), None
 
 
 def at_level(cfg: StepConfig, level) -> StepConfig:
@@ -493,9 +511,9 @@ def run_gradients(plan: Plan, inputs: ModelInputs, fields, protector=None) -> ja
     return jnp.concatenate(parts)[back]
 
 
-def _peak_of(theta, p, pp, cfg, fields):
+def _peak_of(theta, p, pp, cfg, fields, dt, n_steps):
     p = p._replace(**{name: theta[i] for i, name in enumerate(fields)})
-    return loop.simulate(p, cfg, pp).peak_force_N
+    return loop.simulate(p, cfg, pp, dt, n_steps).peak_force_N
 
 
 _GRADIENT_MODES = {
@@ -506,11 +524,17 @@ _GRADIENT_MODES = {
 }
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5))
 def _batched_gradient(theta, p, pp, cfg, fields, mode):
+    static, dt, n_steps = _timed(cfg)
+    return _batched_gradient_timed(theta, p, pp if cfg.layered else None, static, fields,
+                                   mode, dt, n_steps)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _batched_gradient_timed(theta, p, pp, cfg, fields, mode, dt, n_steps):
     per_subject = _GRADIENT_MODES[mode](_peak_of)
-    pp = pp if cfg.layered else None
-    return jax.vmap(per_subject, in_axes=(0, 0, 0, None, None))(theta, p, pp, cfg, fields)
+    return jax.vmap(per_subject, in_axes=(0, 0, 0, None, None, None, None))(
+        theta, p, pp, cfg, fields, dt, n_steps)
 
 
 def simulate_batch(inputs: ModelInputs, cfg: StepConfig, *, protector=None, gradients=(),

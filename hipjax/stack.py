@@ -111,11 +111,17 @@ def _newton_update(r, slopes, hc):
             (j_tt * r[1] + hc.inv_pad * s_t * r[0]) * inv_det)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _solve(cfg, q0, k, p, pc, sc, hc):
     """cfg.newton_iterations Newton steps on (R_t, R_p) = 0 from q0 (at the
     default two, the peaks match eight iterations to 3e-14 relative on the
     accuracy study's random pads)."""
+    static, dt = loop.split_timed(cfg)
+    return _solve_at(static, dt, q0, k, p, pc, sc, hc)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _solve_at(cfg, dt, q0, k, p, pc, sc, hc):
+    cfg = loop.joined_timed(cfg, dt)
     q = q0
     for _ in range(cfg.newton_iterations):
         r, slopes = _residual(cfg, q, k, p, pc, sc, hc)
@@ -124,13 +130,14 @@ def _solve(cfg, q0, k, p, pc, sc, hc):
     return q
 
 
-@_solve.defjvp
+@_solve_at.defjvp
 def _solve_jvp(cfg, primals, tangents):
     """Implicit differentiation: dq = -J^-1 (dR at fixed q); the guess q0 gets
-    no derivative."""
-    q = _solve(cfg, *primals)
-    (_, k, p, pc, sc, hc), (_, tk, tp, tpc, tsc, thc) = primals, tangents
-    (_, slopes), (dr, _) = jax.jvp(lambda *args: _residual(cfg, q, *args), (k, p, pc, sc, hc),
+    no derivative, nor dt (a setting, not an input)."""
+    q = _solve_at(cfg, *primals)
+    (dt, _, k, p, pc, sc, hc), (_, _, tk, tp, tpc, tsc, thc) = primals, tangents
+    timed = loop.joined_timed(cfg, dt)
+    (_, slopes), (dr, _) = jax.jvp(lambda *args: _residual(timed, q, *args), (k, p, pc, sc, hc),
                                    (tk, tp, tpc, tsc, thc))
     dq = _newton_update(dr, slopes, hc)
     return q, (-dq[0], -dq[1])

@@ -172,8 +172,9 @@ print(json.dumps({{"slice": devices.process_slice(300), "seen": seen,
         results.append(json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1]))
     assert [r["slice"] for r in results] == [[0, 150], [150, 300]]
     for r in results:
-        # 150 subjects: one unpadded call (below devices.SMALL_BATCH), never all 300.
-        assert sum(r["seen"]) == 150, r["seen"]
+        # 150 subjects: one call (below devices.SMALL_BATCH), padded to 192
+        # (devices.small_size), never all 300 (one call of 512).
+        assert r["seen"] == [192], r["seen"]
         np.testing.assert_array_equal(np.array(r["peaks"]), expected)
 
 

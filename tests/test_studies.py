@@ -160,6 +160,51 @@ def test_chunked_equals_batch_equals_one_by_one():
     np.testing.assert_array_equal(chunked.peak_force_N, batch)
 
 
+def test_one_compilation_serves_every_step_level_and_end_time():
+    # dt, and an early-exit loop's step count, are run-time values of the
+    # kernels (loop.Timed): four step levels at two end times each add one
+    # program to the early-exit kernel's jit cache, not eight; four steps at
+    # one step count one to the plain scan's (its length stays static). The
+    # peaks move with the step by the discretisation error only (< 1e-3; a
+    # dt left at a placeholder would move them by orders of magnitude).
+    inputs, *_ = hipjax.prepare(population.cohort(3, seed=8).assign(floor="soft"))
+    cfg = runner.config(inputs)
+    plain = cfg._replace(early_exit=False)
+    for kernel, cfgs in (
+            (runner._batched_timed, [runner.at_level(cfg._replace(n_steps=cfg.n_steps * k), lv)
+                                     for lv in range(4) for k in (1, 2)]),
+            (runner._batched, [plain._replace(dt=plain.dt / 2**lv, n_steps=plain.n_steps * 8)
+                               for lv in range(4)])):
+        before = kernel._cache_size()
+        peaks = np.array([np.asarray(runner.kernel(inputs, c).peak_force_N) for c in cfgs])
+        assert kernel._cache_size() - before <= 1
+        np.testing.assert_allclose(peaks, np.broadcast_to(peaks[-1], peaks.shape), rtol=1e-3)
+
+
+def test_small_batches_pad_to_few_sizes_at_little_cost():
+    # devices.small_size: every n up to SMALL_BATCH maps to one of 15 sizes
+    # (one compilation each), never below n, at most 1.5x n from 4 on (a
+    # power of two or 1.5 times one) and n itself below 3; and a padded
+    # batch's results are its own (the padding rows are dropped).
+    from hipjax import devices
+
+    sizes = [devices.small_size(n) for n in range(1, devices.SMALL_BATCH + 1)]
+    assert all(n <= s for n, s in enumerate(sizes, 1))
+    assert all(s <= 1.5 * n for n, s in enumerate(sizes, 1) if n >= 4)
+    assert sizes[:3] == [1, 2, 4] and len(set(sizes)) == 15
+    inputs, *_ = hipjax.prepare(population.cohort(5, seed=3).assign(floor="soft"))
+    cfg = runner.config(inputs)
+    seen = []
+
+    def fn(chunk):
+        seen.append(chunk.effective_mass_kg.shape[0])
+        return runner.kernel(chunk, cfg).peak_force_N
+
+    padded = devices.map_chunked(fn, inputs, progress=False)
+    assert seen == [6] and padded.shape == (5,)
+    np.testing.assert_array_equal(padded, np.asarray(runner.kernel(inputs, cfg).peak_force_N))
+
+
 def test_gradients_forward_equals_reverse_and_chunked_equals_batch():
     frame = population.cohort(7, seed=5).assign(floor=["rigid", "firm", "soft", "semifirm",
                                                        "semisoft", "rigid", "soft"])
