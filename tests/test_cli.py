@@ -262,8 +262,9 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     assert "--contact: not used by --method lsq" in capsys.readouterr().err
     assert cli.main(["fit", "--method", "map", "--input", str(src), "--starts", "2"]) == 2
     assert "--starts: not used by --method map" in capsys.readouterr().err
-    # MAP under Hunt-Crossley damping: the result file carries its contact, and
-    # predict with that file runs under it (NUTS below runs Kelvin-Voigt).
+    # MAP and NUTS under Hunt-Crossley damping: the result files carry their
+    # contact, and predict with such a file runs under it. (NUTS starts from
+    # the same MAP fit, which the persistent compilation cache then serves.)
     assert cli.main(["fit", "--method", "map", "--contact", "hunt_crossley", "--input",
                      str(src), "--output", str(fit_map)]) == 0
     report = json.loads(fit_map.read_text())
@@ -276,13 +277,15 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     assert None in sum(report["intervals95"].values(), [])
     assert hipjax.load_parameter_set(str(fit_map)).contact == "hunt_crossley"
     assert "physical coefficients for 4 targets" in " ".join(report["warnings"])
-    assert cli.main(["fit", "--method", "nuts", "--input", str(src), "--chains", "2",
-                     "--draws", "40", "--warmup", "40", "--workers", "1",
-                     "--output", str(fit_nuts)]) == 0
+    assert cli.main(["fit", "--method", "nuts", "--contact", "hunt_crossley", "--input",
+                     str(src), "--chains", "2", "--draws", "20", "--warmup", "20",
+                     "--workers", "1", "--output", str(fit_nuts)]) == 0
     report = json.loads(fit_nuts.read_text())
-    assert len(report["draws"]["tau"]) == 80
+    assert len(report["draws"]["tau"]) == 40
+    assert report["contact"] == "hunt_crossley"
+    assert hipjax.load_parameter_set(str(fit_nuts)).contact == "hunt_crossley"
     assert {"max_r_hat", "divergences", "min_ess"} <= set(report["diagnostics"])
-    # 80 draws cannot reach the effective sample size the warning asks for.
+    # 40 draws cannot reach the effective sample size the warning asks for.
     assert any("effective sample size" in w for w in report["warnings"])
     out = tmp_path / "pred.csv"
     capsys.readouterr()
