@@ -122,7 +122,7 @@ def _local(fn, inputs, chunk_size, devices, show):
         # One call, padded only to the next of 1, 2, 4, 6, 8, 12, 16, 24, ...
         # (a full chunk would cost more than the dispatch it saves): one
         # compilation serves every batch up to that size, for at most 1.5x
-        # the rows above 8 subjects.
+        # the rows from 4 subjects on.
         size = min(small_size(n), chunk_size)
         out = fn(jax.device_put(_pad(inputs, size), devices[0]))
         return jax.tree.map(lambda x: np.asarray(x)[:n], out)

@@ -39,12 +39,10 @@ STEP_BUCKET = 256  # n_steps is rounded up to a multiple of this: fewer recompil
 GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
                    "damping_N_s_per_m", "thickness_m", "floor_stiffness_N_per_m")
 
-# The kernels take dt as an argument (and early-exit ones the step count):
-# one compilation per option set and batch shape serves every step level and
-# end time (loop.Timed).
-_batched = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None)), static_argnums=1)
-_batched_timed = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None, None)),
-                         static_argnums=1)
+# The kernel takes dt as an argument (and, where the loop exits early, the
+# step count; else None): one compilation per option set and batch shape
+# serves every step level and end time (loop.Timed).
+_batched = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None, None)), static_argnums=1)
 
 # Forward mode, 4 fields, 2,048 subjects, relative to the unroll-4 forward pass:
 # 28.6x with unroll 4 (XLA fuses the tangent chain across the unrolled steps
@@ -128,9 +126,7 @@ def kernel(inputs: ModelInputs, cfg: StepConfig, protector=None) -> Results:
     Traceable; `run` calls it once per group of a plan."""
     pads = protector if cfg.layered else None
     static, dt, n_steps = _timed(cfg)
-    if n_steps is None:
-        return _batched(inputs, static, pads, dt)
-    return _batched_timed(inputs, static, pads, dt, n_steps)
+    return _batched(inputs, static, pads, dt, n_steps)
 
 
 def _timed(cfg: StepConfig):

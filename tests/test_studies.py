@@ -162,22 +162,21 @@ def test_chunked_equals_batch_equals_one_by_one():
 
 def test_one_compilation_serves_every_step_level_and_end_time():
     # dt, and an early-exit loop's step count, are run-time values of the
-    # kernels (loop.Timed): four step levels at two end times each add one
-    # program to the early-exit kernel's jit cache, not eight; four steps at
-    # one step count one to the plain scan's (its length stays static). The
+    # kernel (loop.Timed): four step levels at two end times each add one
+    # early-exit program to its jit cache, not eight; four steps at one step
+    # count one plain-scan program (its length stays static). The
     # peaks move with the step by the discretisation error only (< 1e-3; a
     # dt left at a placeholder would move them by orders of magnitude).
     inputs, *_ = hipjax.prepare(population.cohort(3, seed=8).assign(floor="soft"))
     cfg = runner.config(inputs)
     plain = cfg._replace(early_exit=False)
-    for kernel, cfgs in (
-            (runner._batched_timed, [runner.at_level(cfg._replace(n_steps=cfg.n_steps * k), lv)
-                                     for lv in range(4) for k in (1, 2)]),
-            (runner._batched, [plain._replace(dt=plain.dt / 2**lv, n_steps=plain.n_steps * 8)
-                               for lv in range(4)])):
-        before = kernel._cache_size()
+    for cfgs in ([runner.at_level(cfg._replace(n_steps=cfg.n_steps * k), lv)
+                  for lv in range(4) for k in (1, 2)],
+                 [plain._replace(dt=plain.dt / 2**lv, n_steps=plain.n_steps * 8)
+                  for lv in range(4)]):
+        before = runner._batched._cache_size()
         peaks = np.array([np.asarray(runner.kernel(inputs, c).peak_force_N) for c in cfgs])
-        assert kernel._cache_size() - before <= 1
+        assert runner._batched._cache_size() - before <= 1
         np.testing.assert_allclose(peaks, np.broadcast_to(peaks[-1], peaks.shape), rtol=1e-3)
 
 
