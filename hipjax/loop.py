@@ -113,10 +113,10 @@ class Timed:
     static dt gives. One compiled kernel then serves every step level (and
     every end time of an early-exit loop)."""
 
-    __slots__ = ("_cfg", "dt", "n_steps")
+    __slots__ = ("_cfg", "dt", "n_steps", "limit")
 
-    def __init__(self, cfg, dt, n_steps):
-        self._cfg, self.dt, self.n_steps = cfg, dt, n_steps
+    def __init__(self, cfg, dt, n_steps, limit=None):
+        self._cfg, self.dt, self.n_steps, self.limit = cfg, dt, n_steps, limit
 
     def __getattr__(self, name):
         return getattr(self._cfg, name)
@@ -175,12 +175,18 @@ def run(system, cfg) -> Results:
         if counted and (cfg.fixed_length or cfg.trajectory):
             # Every block runs; the results stay where they were when the
             # subject unloaded (the while loop's stop, in a form reverse-mode
-            # AD can pass, and with the whole curve recorded).
+            # AD can pass, and with the whole curve recorded), or from its own
+            # step limit on (a merged group's `limit`, a multiple of EXIT_BLOCK).
+            limit = getattr(cfg, "limit", None)
+
             def frozen(carry, k):
                 c, done = carry
                 new, steps = block(c, k)
                 r = jax.tree.map(lambda old, x: jnp.where(done, old, x), c[1], new[1])
-                return ((new[0], r), done | unloaded(new[0], r)), steps
+                done = done | unloaded(new[0], r)
+                if limit is not None:
+                    done = done | ((k + 1) * EXIT_BLOCK >= limit)
+                return ((new[0], r), done), steps
 
             ((_, r), _), out = jax.lax.scan(frozen, (carry0, jnp.zeros_like(f0, dtype=bool)),
                                             jnp.arange(n_blocks))
@@ -230,10 +236,15 @@ def run(system, cfg) -> Results:
 def simulate(p, cfg, protector=None, dt=None, n_steps=None) -> Results:
     """One subject (vmap it for a batch): the two-mass model (hipjax.newmark),
     or with cfg.layered the stack with a protector (hipjax.stack). dt and
-    n_steps, where given, replace cfg's as traced values (`Timed`; n_steps
-    only for a loop that `exits_early`)."""
+    n_steps, where given, replace cfg's as traced values (`Timed`). n_steps
+    is the loop's length where it `exits_early`; in a fixed-length scan of
+    EXIT_BLOCK blocks (reverse mode) the step after which this subject's
+    results stay as they are, the scan running cfg.n_steps."""
     if dt is not None:
-        cfg = Timed(cfg, dt, cfg.n_steps if n_steps is None else n_steps)
+        if n_steps is not None and cfg.fixed_length:
+            cfg = Timed(cfg, dt, cfg.n_steps, limit=n_steps)
+        else:
+            cfg = Timed(cfg, dt, cfg.n_steps if n_steps is None else n_steps)
     if cfg.layered:
         from hipjax.stack import Stack
 

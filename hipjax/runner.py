@@ -43,6 +43,8 @@ GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
 # step count; else None): one compilation per option set and batch shape
 # serves every step level and end time (loop.Timed).
 _batched = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None, None)), static_argnums=1)
+# ... and per subject: the groups of a small traced run merged (`_merged`).
+_batched_each = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, 0, 0)), static_argnums=1)
 
 # Forward mode, 4 fields, 2,048 subjects, relative to the unroll-4 forward pass:
 # 28.6x with unroll 4 (XLA fuses the tangent chain across the unrolled steps
@@ -460,6 +462,64 @@ def _take(tree, index):
     return None if tree is None else jax.tree.map(lambda x: x[index], tree)
 
 
+# A traced run of at most MERGE_UP_TO subjects (a calibration's, a fit's or a
+# small design's objective) runs the groups of one option set as one vmapped
+# call, each subject at its own dt and step count: the program then holds one
+# copy of the loop per option set instead of one per step level. Loops that
+# exit early: under vmap the merged loop runs until its slowest subject has
+# unloaded and holds the others where they stopped. Fixed-length scans
+# (reverse mode): the merged scan runs the longest group's steps, each
+# subject's results frozen after its own (loop.Timed's limit); merged only
+# where that costs at most MERGE_COST times the steps of the separate scans
+# (sum of steps * (SCAN_STEP_COST + subjects)). No subject's result changes
+# beyond rounding (tests/test_studies.py). The calibration's MAP fit (21
+# subjects, 6 groups -> 2): compile 13.3 s -> 5.5 s for its Jacobian.
+MERGE_UP_TO = 64
+MERGE_COST = 1.5
+
+
+def _merged(plan, dtype):
+    """plan's groups as (index, static cfg, dt, n_steps) kernel calls: dt and
+    n_steps scalars (or n_steps None: a static-length scan), or per-subject
+    arrays for merged groups."""
+    calls = [(g.index,) + _timed(g.cfg) for g in plan.groups]
+    if plan.n > MERGE_UP_TO or len(calls) < 2 or np.dtype(dtype) != np.float64:
+        return calls
+    keyed, out = {}, []
+    for g, call in zip(plan.groups, calls):
+        static = call[1]
+        if call[3] is not None:
+            keyed.setdefault(("exit", static), []).append((g.index, float(g.cfg.dt),
+                                                           int(g.cfg.n_steps)))
+        elif (g.cfg.fixed_length and not g.cfg.trajectory and g.cfg.early_exit
+              and g.cfg.n_steps % loop.EXIT_BLOCK == 0):
+            keyed.setdefault(("fixed", static._replace(n_steps=loop.EXIT_BLOCK)), []).append(
+                (g.index, float(g.cfg.dt), int(g.cfg.n_steps)))
+        else:
+            out.append(call)
+    for (kind, static), parts in keyed.items():
+        longest = max(p[2] for p in parts)
+        size = sum(p[0].size for p in parts)
+        separate = sum(p[2] * (SCAN_STEP_COST + p[0].size) for p in parts)
+        if len(parts) == 1 or (kind == "fixed" and
+                               longest * (SCAN_STEP_COST + size) > MERGE_COST * separate):
+            out += [(index, static._replace(n_steps=n) if kind == "fixed" else static, dt,
+                     None if kind == "fixed" else n) for index, dt, n in parts]
+            continue
+        out.append((np.concatenate([p[0] for p in parts]),
+                    static._replace(n_steps=longest) if kind == "fixed" else static,
+                    np.concatenate([np.full(p[0].size, p[1]) for p in parts]),
+                    np.concatenate([np.full(p[0].size, p[2]) for p in parts])))
+    return out
+
+
+def _call(inputs, static, pads, dt, n_steps):
+    pads = pads if static.layered else None
+    if np.ndim(dt) == 0:
+        return _batched(inputs, static, pads, dt, n_steps)
+    return _batched_each(inputs, static, pads, jnp.asarray(dt), jnp.asarray(n_steps))
+
+
 def run(plan: Plan, inputs: ModelInputs, protector=None) -> Results:
     """Every group of `plan` through the kernel, the results in the order of
     `inputs`. Traceable: inputs and protector may be JAX values (a fit's or a
@@ -468,20 +528,22 @@ def run(plan: Plan, inputs: ModelInputs, protector=None) -> Results:
     if protector is not None and not any(g.cfg.layered for g in plan.groups):
         protector = None
     if len(plan.groups) == 1:
-        return _strided(kernel(inputs, plan.groups[0].cfg, protector), plan, plan.groups[0])
-    parts = [_strided(kernel(_take(inputs, g.index), g.cfg, _take(protector, g.index)),
-                      plan, g) for g in plan.groups]
-    order = np.concatenate([g.index for g in plan.groups])
+        static, dt, n_steps = _timed(plan.groups[0].cfg)
+        return _strided(_call(inputs, static, protector, dt, n_steps), plan, dt)
+    calls = _merged(plan, jnp.result_type(inputs.effective_mass_kg))
+    parts = [_strided(_call(_take(inputs, index), static, _take(protector, index), dt, n_steps),
+                      plan, dt) for index, static, dt, n_steps in calls]
+    order = np.concatenate([c[0] for c in calls])
     back = np.empty_like(order)
     back[order] = np.arange(order.size)
     return jax.tree.map(lambda *xs: jnp.concatenate(xs)[back], *parts)
 
 
-def _strided(res, plan, group):
+def _strided(res, plan, dt):
     """A finer group's curves at the batch's time grid (rectangular output)."""
     if res.trajectory is None:
         return res
-    stride = round(plan.dt / group.cfg.dt)
+    stride = round(plan.dt / float(dt))
     if stride == 1:
         return res
     return res._replace(trajectory={k: v[..., ::stride] for k, v in res.trajectory.items()})

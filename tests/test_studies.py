@@ -180,6 +180,53 @@ def test_one_compilation_serves_every_step_level_and_end_time():
         np.testing.assert_allclose(peaks, np.broadcast_to(peaks[-1], peaks.shape), rtol=1e-3)
 
 
+def test_a_small_traced_run_merges_its_step_levels_without_changing_a_result():
+    # runner.run on a small batch whose subjects need more than one step level
+    # (light floors) runs each option set as one call with dt and the step
+    # count per subject; every subject's peak and derivative equal those of
+    # one call per group (and of simulate_batch) to rounding (rtol 1e-12: the
+    # step's arithmetic is the same, only its vectorisation differs; a subject
+    # run at another subject's dt would move its peak by the discretisation
+    # error, 1.3e-7 measured).
+    frame = population.cohort(6, seed=11).assign(floor="rigid")
+    inputs, *_ = hipjax.prepare(frame)
+    m_f = np.array([50.0, 50.0, 0.2, 0.2, 0.05, 0.05])
+    inputs = inputs._replace(rigid=np.zeros(6, bool), floor_mass_kg=m_f,
+                             floor_stiffness_N_per_m=np.full(6, 2e6),
+                             floor_damping_ratio=np.full(6, 0.3))
+    cfg = runner.config(inputs)
+
+    def merged(plan, k):
+        return runner.run(plan, inputs._replace(stiffness_N_per_m=k)).peak_force_N
+
+    def grouped(plan, k):
+        p = inputs._replace(stiffness_N_per_m=k)
+        parts = [runner.kernel(jax.tree.map(lambda x: x[g.index], p), g.cfg).peak_force_N
+                 for g in plan.groups]
+        order = np.argsort(np.concatenate([g.index for g in plan.groups]))
+        return jnp.concatenate(parts)[order]
+
+    k = jnp.asarray(inputs.stiffness_N_per_m)
+    # Forward mode: loops that exit early, each subject at its own length.
+    # Reverse mode: fixed-length scans merged into the longest, each subject's
+    # results frozen after its own step count; with an end time before the
+    # peak (8 ms), a subject run past its own count would move by far more.
+    plans = [runner.plan(inputs, cfg, derivative="forward"),
+             runner.plan(inputs, cfg, derivative="reverse", t_end=0.008)]
+    diff = {"forward": jax.jacfwd, "reverse": jax.jacrev}
+    for plan in plans:
+        assert len(set(plan.level.tolist())) >= 2
+        assert len(runner._merged(plan, np.float64)) < len(plan.groups)
+        np.testing.assert_allclose(merged(plan, k), grouped(plan, k), rtol=1e-12)
+        d = diff[plan.derivative.value]
+        # The derivative's tangent chain rounds more than the peak (measured
+        # 1.5e-12 on the calibration's subjects), hence 1e-10.
+        np.testing.assert_allclose(d(lambda k: merged(plan, k))(k),
+                                   d(lambda k: grouped(plan, k))(k), rtol=1e-10, atol=1e-14)
+    batch = runner.simulate_batch(inputs, cfg, progress=False).peak_force_N
+    np.testing.assert_allclose(merged(plans[0], k), batch, rtol=1e-12)
+
+
 def test_small_batches_pad_to_few_sizes_at_little_cost():
     # devices.small_size: every n up to SMALL_BATCH maps to one of 15 sizes
     # (one compilation each), never below n, at most 1.5x n from 4 on (a
