@@ -484,7 +484,8 @@ def map_fit(cal, *, steps=200, predict=None):
 
 
 def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
-           target_accept=0.9, dense_mass=False, max_tree_depth=6, workers=1):
+           target_accept=0.9, dense_mass=False, max_tree_depth=6, workers=1,
+           chain_method="vectorized"):
     """NUTS from the MAP point (chains jittered by 0.1 in the unconstrained
     space). Returns a Posterior.
 
@@ -495,7 +496,10 @@ def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
     only for its own slowest chain's tree; as with any multiprocessing, a
     script that calls it needs the `if __name__ == "__main__":` guard (the CLI,
     the calibration job and notebooks have it or need none). Each chain has
-    its own random key, so the draws do not depend on the number of workers."""
+    its own random key, so the draws do not depend on the number of workers.
+    chain_method: how a part's chains run in its process, "vectorized" (one
+    batch, in lockstep) or "sequential" (one after another, each with the
+    one-chain program a worker of one chain compiles; numpyro's names)."""
     from concurrent.futures import ProcessPoolExecutor
     import multiprocessing
 
@@ -504,6 +508,8 @@ def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers {workers} must be at least 1")
+    if chain_method not in ("vectorized", "sequential"):
+        raise ValueError(f"chain_method {chain_method!r} must be 'vectorized' or 'sequential'")
     t0 = time.perf_counter()
     map_values, unconstrained = map_fit(cal, predict=predictor(cal))
     cal = centred(cal, [float(map_values[n]) for n in cal.names])
@@ -515,7 +521,7 @@ def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
     jobs = [(cal, {k: v[p] for k, v in init.items()}, chain_keys[p],
              dict(warmup=warmup, draws=draws, target_accept=target_accept,
                   dense_mass=dense_mass, max_tree_depth=max_tree_depth,
-                  progress=progress and i == 0))
+                  chain_method=chain_method, progress=progress and i == 0))
             for i, p in enumerate(parts)]
     t1 = time.perf_counter()
     if len(jobs) == 1:
@@ -552,7 +558,7 @@ def _run_chains(job):
     kernel = NUTS(numpyro_model(cal), target_accept_prob=opt["target_accept"],
                   dense_mass=opt["dense_mass"], max_tree_depth=opt["max_tree_depth"])
     mcmc = MCMC(kernel, num_warmup=opt["warmup"], num_samples=opt["draws"], num_chains=n,
-                chain_method="vectorized", progress_bar=opt["progress"])
+                chain_method=opt["chain_method"], progress_bar=opt["progress"])
     start = {k: jnp.asarray(v if n > 1 else v[0]) for k, v in init.items()}
     mcmc.run(jnp.asarray(key if n > 1 else key[0]), init_params=start,
              extra_fields=("diverging", "num_steps"))

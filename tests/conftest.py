@@ -11,9 +11,13 @@ sys.path.insert(0, os.path.dirname(__file__))
 # cached executables are XLA's own output for the same program, keyed by the
 # program and the compile options, so the tests check the same code. A clean
 # clone starts with an empty cache; set JAX_COMPILATION_CACHE_DIR to move it.
+# Every program is cached, however quick to compile: a process that starts
+# (a sampler worker, a notebook kernel) otherwise compiles again each of the
+# ~150 single operations numpyro's model initialisation runs eagerly (about
+# 40 ms each; a two-worker sampling run 17.6 s -> 11.0 s with them cached).
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "jax"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import hipjax  # noqa: E402,F401  (switches on float64 before any test builds arrays)
 

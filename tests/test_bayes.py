@@ -158,7 +158,11 @@ from fitting import bayes
 if __name__ == "__main__":
     t = data.load_calibration_targets()
     cal = bayes.prepare(t[t["floor"] == "rigid"].iloc[:4])
-    runs = [bayes.sample(cal, chains=2, draws=10, warmup=10, workers=w) for w in (1, 2)]
+    # One process running the chains one after another compiles the one-chain
+    # program that each spawned worker then reads from the compilation cache.
+    runs = [bayes.sample(cal, chains=2, draws=10, warmup=10, workers=1,
+                         chain_method="sequential"),
+            bayes.sample(cal, chains=2, draws=10, warmup=10, workers=2)]
     print(json.dumps([bayes.theta_draws(r).tolist() for r in runs]))
 """
 
@@ -167,8 +171,9 @@ def test_two_processes_draw_what_one_draws(tmp_path):
     """The multi-process sampler (spawned workers, one chain each) gives the
     draws of the one-process run (each chain has its own key). Run in a child
     process with a timeout, so that a hung pool fails the test instead of
-    hanging the suite. Tolerance 1e-8: one and two processes differ only in
-    how the chains are batched (vectorised against one at a time)."""
+    hanging the suite. Tolerance 1e-8: the same one-chain program in every
+    process (the chains' keys and starts, the MAP fit, the pickled
+    calibration and the gathering of the parts are what could differ)."""
     import subprocess
     import sys
 
