@@ -178,7 +178,7 @@ print(json.dumps({{"slice": devices.process_slice(300), "seen": seen,
         np.testing.assert_array_equal(np.array(r["peaks"]), expected)
 
 
-def test_cli_convention_across_subcommands(tmp_path):
+def test_cli_convention_across_subcommands(tmp_path, capsys):
     """The new spellings, sobol varying height and mass (once refused), floor
     design from a cohort CSV with --output and --plot, fit and predict plots."""
     sob = tmp_path / "sobol.csv"
@@ -204,8 +204,11 @@ def test_cli_convention_across_subcommands(tmp_path):
             str(curve))
     assert r.returncode == 0, r.stderr
     assert curve.stat().st_size > 1000
-    for argv in (["population", "--help"], ["floor-design", "--help"]):
-        text = run(*argv).stdout
+    for command in ("population", "floor-design"):
+        with pytest.raises(SystemExit) as e:
+            cli.main([command, "--help"])
+        assert e.value.code == 0
+        text = capsys.readouterr().out
         assert "(default:" in text and "examples:" in text
 
 

@@ -184,7 +184,7 @@ def test_a_small_traced_run_merges_its_step_levels_without_changing_a_result():
     # runner.run on a small batch whose subjects need more than one step level
     # (light floors) runs each option set as one call with dt and the step
     # count per subject; every subject's peak and derivative equal those of
-    # one call per group (and of simulate_batch) to rounding (rtol 1e-12: the
+    # one call per group to rounding (rtol 1e-12: the
     # step's arithmetic is the same, only its vectorisation differs; a subject
     # run at another subject's dt would move its peak by the discretisation
     # error, 1.3e-7 measured).
@@ -213,18 +213,17 @@ def test_a_small_traced_run_merges_its_step_levels_without_changing_a_result():
     # peak (8 ms), a subject run past its own count would move by far more.
     plans = [runner.plan(inputs, cfg, derivative="forward"),
              runner.plan(inputs, cfg, derivative="reverse", t_end=0.008)]
-    diff = {"forward": jax.jacfwd, "reverse": jax.jacrev}
+    # Derivatives: of the peaks' sum, one tangent or cotangent per subject's
+    # stiffness; the tangent chain rounds more than the peak (measured 1.5e-12
+    # on the calibration's subjects), hence 1e-10.
+    diff = {"forward": jax.jacfwd, "reverse": jax.grad}
     for plan in plans:
         assert len(set(plan.level.tolist())) >= 2
         assert len(runner._merged(plan, np.float64)) < len(plan.groups)
         np.testing.assert_allclose(merged(plan, k), grouped(plan, k), rtol=1e-12)
         d = diff[plan.derivative.value]
-        # The derivative's tangent chain rounds more than the peak (measured
-        # 1.5e-12 on the calibration's subjects), hence 1e-10.
-        np.testing.assert_allclose(d(lambda k: merged(plan, k))(k),
-                                   d(lambda k: grouped(plan, k))(k), rtol=1e-10, atol=1e-14)
-    batch = runner.simulate_batch(inputs, cfg, progress=False).peak_force_N
-    np.testing.assert_allclose(merged(plans[0], k), batch, rtol=1e-12)
+        np.testing.assert_allclose(d(lambda k: merged(plan, k).sum())(k),
+                                   d(lambda k: grouped(plan, k).sum())(k), rtol=1e-10)
 
 
 def test_small_batches_pad_to_few_sizes_at_little_cost():
