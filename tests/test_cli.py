@@ -75,25 +75,33 @@ def test_simulator_never_imports_fitting():
     assert r.stdout.strip() == "False", r.stderr
 
 
-def test_study_commands(tmp_path):
+def test_study_commands(tmp_path, capsys):
+    """sensitivity, sobol and population through cli.main, in this process
+    (their compilations shared with the other tests here)."""
+    def call(*args):
+        capsys.readouterr()
+        code = cli.main(list(args))
+        out, err = capsys.readouterr()
+        return code, out, err
+
     subjects = tmp_path / "s.csv"
     pd.DataFrame({"sex": ["M", "F"], "height_m": [1.757, 1.616], "mass_kg": [88.8, 76.4],
                   "floor": ["rigid", "soft"]}).to_csv(subjects, index=False)
-    r = run("sensitivity", "--input", str(subjects), "--output", str(tmp_path / "e.csv"),
-            "--plot", str(tmp_path / "tornado.png"))
-    assert r.returncode == 0, r.stderr
-    assert "velocity_m_s" in r.stdout and (tmp_path / "tornado.png").stat().st_size > 10_000
-    r = run("sobol", "--vary", "velocity_m_s=uniform:2,4", "--vary",
-            "effective_mass_kg=uniform:20,40", "--base-samples", "64", "--plot",
-            str(tmp_path / "s.png"))
-    assert r.returncode == 0, r.stderr
-    assert "velocity_m_s" in r.stdout
-    r = run("sobol", "--vary", "velocity_m_s=uniform2,4")
-    assert r.returncode == 2 and "NAME=KIND:A,B" in r.stderr
-    r = run("population", "--subjects", "300", "--floor", "rigid", "--floor", "soft",
-            "--threshold-N", "3000", "--plot", str(tmp_path / "v.png"))
-    assert r.returncode == 0, r.stderr
-    assert "fraction_above_3000_N" in r.stdout
+    code, out, err = call("sensitivity", "--input", str(subjects), "--output",
+                          str(tmp_path / "e.csv"), "--plot", str(tmp_path / "tornado.png"))
+    assert code == 0, err
+    assert "velocity_m_s" in out and (tmp_path / "tornado.png").stat().st_size > 10_000
+    code, out, err = call("sobol", "--vary", "velocity_m_s=uniform:2,4", "--vary",
+                          "effective_mass_kg=uniform:20,40", "--base-samples", "64", "--plot",
+                          str(tmp_path / "s.png"))
+    assert code == 0, err
+    assert "velocity_m_s" in out
+    code, out, err = call("sobol", "--vary", "velocity_m_s=uniform2,4")
+    assert code == 2 and "NAME=KIND:A,B" in err
+    code, out, err = call("population", "--subjects", "300", "--floor", "rigid", "--floor",
+                          "soft", "--threshold-N", "3000", "--plot", str(tmp_path / "v.png"))
+    assert code == 0, err
+    assert "fraction_above_3000_N" in out
 
 
 def test_two_process_population_equals_one_process(tmp_path):
