@@ -273,6 +273,9 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     assert "--contact: not used by --method lsq" in capsys.readouterr().err
     assert cli.main(["fit", "--method", "map", "--input", str(src), "--starts", "2"]) == 2
     assert "--starts: not used by --method map" in capsys.readouterr().err
+    assert cli.main(["fit", "--method", "map", "--input", str(src), "--chain-method",
+                     "sequential"]) == 2
+    assert "--chain-method: not used by --method map" in capsys.readouterr().err
     # MAP and NUTS under Hunt-Crossley damping: the result files carry their
     # contact, and predict with such a file runs under it. (NUTS starts from
     # the same MAP fit, which the persistent compilation cache then serves.)

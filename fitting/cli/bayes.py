@@ -61,7 +61,8 @@ def run(args):
     else:
         post = bayes.sample(cal, chains=args.chains or 4, draws=args.draws or 1000,
                             warmup=args.warmup or 300, progress=True,
-                            workers=args.workers or 1)
+                            workers=args.workers or 1,
+                            chain_method=args.chain_method or "vectorized")
         draws = bayes.theta_draws(post)
         theta = np.median(draws, axis=0)
         sd = draws.std(axis=0)

@@ -12,7 +12,8 @@ from hipjax.commands._common import number
 # Flags that only some methods use: each refused, by name, with the others.
 ONLY = {"lsq": ("fit", "loss", "starts", "bmi_classes"),
         "map": ("law", "contact", "inputs"),
-        "nuts": ("law", "contact", "inputs", "chains", "draws", "warmup", "workers")}
+        "nuts": ("law", "contact", "inputs", "chains", "draws", "warmup", "workers",
+                 "chain_method")}
 
 
 def add_command(sub, make_parser, sets):
@@ -63,6 +64,10 @@ def add_command(sub, make_parser, sets):
     f.add_argument("--workers", type=number(1, 64, integer=True), default=None,
                    help="nuts only: processes the chains are split over (1 if not given; 2 "
                         "on a 2-core CPU samples about 1.4x faster, with the same draws)")
+    f.add_argument("--chain-method", choices=("vectorized", "sequential"), default=None,
+                   help="nuts only: a process's chains in one batch, or one after another "
+                        "(vectorized if not given; sequential compiles in about half the "
+                        "time and samples as fast: docs/calibration.md)")
     f.add_argument("--output", help="JSON file to write (the residuals and, with nuts, the "
                    "posterior as InferenceData beside it)")
     f.add_argument("--plot", help="PNG parity plot of fitted against measured values (beside "
