@@ -20,6 +20,15 @@ def run(*args):
                           text=True, timeout=300)
 
 
+def call(capsys, *args):
+    """cli.main in this process (its compilations shared with the other tests
+    here): (exit code, stdout, stderr). `run` keeps the `python -m` entry tested."""
+    capsys.readouterr()
+    code = cli.main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def test_predict_one_subject_json():
     r = run("predict", "--sex", "F", "--height-m", "1.70", "--mass-kg", "59.6", "--fall",
             "pointmass", "--drop-height-m", "0.05", "--floor", "soft", "--json")
@@ -76,29 +85,22 @@ def test_simulator_never_imports_fitting():
 
 
 def test_study_commands(tmp_path, capsys):
-    """sensitivity, sobol and population through cli.main, in this process
-    (their compilations shared with the other tests here)."""
-    def call(*args):
-        capsys.readouterr()
-        code = cli.main(list(args))
-        out, err = capsys.readouterr()
-        return code, out, err
-
+    """sensitivity, sobol and population through cli.main, in this process."""
     subjects = tmp_path / "s.csv"
     pd.DataFrame({"sex": ["M", "F"], "height_m": [1.757, 1.616], "mass_kg": [88.8, 76.4],
                   "floor": ["rigid", "soft"]}).to_csv(subjects, index=False)
-    code, out, err = call("sensitivity", "--input", str(subjects), "--output",
+    code, out, err = call(capsys, "sensitivity", "--input", str(subjects), "--output",
                           str(tmp_path / "e.csv"), "--plot", str(tmp_path / "tornado.png"))
     assert code == 0, err
     assert "velocity_m_s" in out and (tmp_path / "tornado.png").stat().st_size > 10_000
-    code, out, err = call("sobol", "--vary", "velocity_m_s=uniform:2,4", "--vary",
+    code, out, err = call(capsys, "sobol", "--vary", "velocity_m_s=uniform:2,4", "--vary",
                           "effective_mass_kg=uniform:20,40", "--base-samples", "64", "--plot",
                           str(tmp_path / "s.png"))
     assert code == 0, err
     assert "velocity_m_s" in out
-    code, out, err = call("sobol", "--vary", "velocity_m_s=uniform2,4")
+    code, out, err = call(capsys, "sobol", "--vary", "velocity_m_s=uniform2,4")
     assert code == 2 and "NAME=KIND:A,B" in err
-    code, out, err = call("population", "--subjects", "300", "--floor", "rigid", "--floor",
+    code, out, err = call(capsys, "population", "--subjects", "300", "--floor", "rigid", "--floor",
                           "soft", "--threshold-N", "3000", "--plot", str(tmp_path / "v.png"))
     assert code == 0, err
     assert "fraction_above_3000_N" in out
@@ -190,18 +192,18 @@ def test_cli_convention_across_subcommands(tmp_path, capsys):
     """The new spellings, sobol varying height and mass (once refused), floor
     design from a cohort CSV with --output and --plot, fit and predict plots."""
     sob = tmp_path / "sobol.csv"
-    r = run("sobol", "--vary", "height_m=uniform:1.5,1.9", "--vary", "mass_kg=uniform:50,90",
-            "--base-samples", "16", "--output", str(sob))
-    assert r.returncode == 0, r.stderr
+    code, _, err = call(capsys, "sobol", "--vary", "height_m=uniform:1.5,1.9", "--vary",
+                        "mass_kg=uniform:50,90", "--base-samples", "16", "--output", str(sob))
+    assert code == 0, err
     assert set(pd.read_csv(sob).input) == {"height_m", "mass_kg"}
     cohort = tmp_path / "cohort.csv"
     # A cohort file that carries floor columns of its own: floor design replaces them.
     population.cohort(8, seed=1).assign(floor="custom", floor_stiffness_N_per_m=1e5,
                                         floor_thickness_m=0.03).to_csv(cohort, index=False)
     out, png = tmp_path / "floor.json", tmp_path / "floor.png"
-    r = run("floor-design", "--input", str(cohort), "--output", str(out), "--plot", str(png),
-            "--max-thickness-m", "0.05")
-    assert r.returncode == 0, r.stderr
+    code, _, err = call(capsys, "floor-design", "--input", str(cohort), "--output", str(out),
+                        "--plot", str(png), "--max-thickness-m", "0.05")
+    assert code == 0, err
     design = json.loads(out.read_text())
     for key in ("peak_N", "feasible", "max_deflection_fraction", "on_bound", "converged"):
         assert key in design
@@ -230,9 +232,10 @@ def test_rig_and_protector_commands(tmp_path, capsys):
         assert "(default:" in helps[command] and "examples:" in helps[command]
     assert "3.4 m/s" in helps["rig"] and "39-55 kN/m" in helps["rig"]
     out, png = tmp_path / "rig.csv", tmp_path / "rig.png"
-    r = run("rig", "--protector", "safehip soft", "--pad-thickness-m", "0.015",
-            "--pad-stiffness-N-per-m", "3e5", "--output", str(out), "--plot", str(png))
-    assert r.returncode == 0, r.stderr
+    code, _, err = call(capsys, "rig", "--protector", "safehip soft", "--pad-thickness-m",
+                        "0.015", "--pad-stiffness-N-per-m", "3e5", "--output", str(out),
+                        "--plot", str(png))
+    assert code == 0, err
     table = pd.read_csv(out)
     assert list(table.protector) == ["Safehip Soft", "custom"]
     assert (table.velocity_m_s == 3.4).all() and (table.effective_mass_kg == 27.5).all()
@@ -247,11 +250,11 @@ def test_rig_and_protector_commands(tmp_path, capsys):
     assert cli.main(["rig", "--pad-thickness-m", "0.015"]) == 2
     assert "--pad-stiffness-N-per-m" in capsys.readouterr().err
     risk_png = tmp_path / "risk.png"
-    r = run("population", "--subjects", "40", "--floor", "rigid", "--protector", "none",
-            "--protector",
-            "Hipsaver", "--risk-plot", str(risk_png))
-    assert r.returncode == 0, r.stderr
-    assert "expected_fracture_probability" in r.stdout and "Hipsaver" in r.stdout
+    code, printed, err = call(capsys, "population", "--subjects", "40", "--floor", "rigid",
+                              "--protector", "none", "--protector", "Hipsaver",
+                              "--risk-plot", str(risk_png))
+    assert code == 0, err
+    assert "expected_fracture_probability" in printed and "Hipsaver" in printed
     assert risk_png.stat().st_size > 1000
 
 
