@@ -489,27 +489,26 @@ def _merged(plan, dtype):
     for g, call in zip(plan.groups, calls):
         static = call[1]
         if call[3] is not None:
-            keyed.setdefault(("exit", static), []).append((g.index, float(g.cfg.dt),
-                                                           int(g.cfg.n_steps)))
+            key = ("exit", static)
         elif (g.cfg.fixed_length and not g.cfg.trajectory and g.cfg.early_exit
               and g.cfg.n_steps % loop.EXIT_BLOCK == 0):
-            keyed.setdefault(("fixed", static._replace(n_steps=loop.EXIT_BLOCK)), []).append(
-                (g.index, float(g.cfg.dt), int(g.cfg.n_steps)))
+            key = ("fixed", static._replace(n_steps=loop.EXIT_BLOCK))
         else:
             out.append(call)
+            continue
+        keyed.setdefault(key, []).append((call, int(g.cfg.n_steps)))
     for (kind, static), parts in keyed.items():
-        longest = max(p[2] for p in parts)
-        size = sum(p[0].size for p in parts)
-        separate = sum(p[2] * (SCAN_STEP_COST + p[0].size) for p in parts)
+        longest = max(n for _, n in parts)
+        size = sum(c[0].size for c, _ in parts)
+        separate = sum(n * (SCAN_STEP_COST + c[0].size) for c, n in parts)
         if len(parts) == 1 or (kind == "fixed" and
                                longest * (SCAN_STEP_COST + size) > MERGE_COST * separate):
-            out += [(index, static._replace(n_steps=n) if kind == "fixed" else static, dt,
-                     None if kind == "fixed" else n) for index, dt, n in parts]
+            out += [c for c, _ in parts]
             continue
-        out.append((np.concatenate([p[0] for p in parts]),
+        out.append((np.concatenate([c[0] for c, _ in parts]),
                     static._replace(n_steps=longest) if kind == "fixed" else static,
-                    np.concatenate([np.full(p[0].size, p[1]) for p in parts]),
-                    np.concatenate([np.full(p[0].size, p[2]) for p in parts])))
+                    np.concatenate([np.full(c[0].size, c[2]) for c, _ in parts]),
+                    np.concatenate([np.full(c[0].size, n) for c, n in parts])))
     return out
 
 
