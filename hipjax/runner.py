@@ -126,9 +126,8 @@ def kernel(inputs: ModelInputs, cfg: StepConfig, protector=None) -> Results:
     """One compiled, vmapped call for every subject of one group, all at cfg
     (the two-mass model, or with cfg.layered the stack with `protector`).
     Traceable; `run` calls it once per group of a plan."""
-    pads = protector if cfg.layered else None
     static, dt, n_steps = _timed(cfg)
-    return _batched(inputs, static, pads, dt, n_steps)
+    return _call(inputs, static, protector, dt, n_steps)
 
 
 def _timed(cfg: StepConfig):
@@ -527,8 +526,7 @@ def run(plan: Plan, inputs: ModelInputs, protector=None) -> Results:
     if protector is not None and not any(g.cfg.layered for g in plan.groups):
         protector = None
     if len(plan.groups) == 1:
-        static, dt, n_steps = _timed(plan.groups[0].cfg)
-        return _strided(_call(inputs, static, protector, dt, n_steps), plan, dt)
+        return _strided(kernel(inputs, plan.groups[0].cfg, protector), plan, plan.groups[0].cfg.dt)
     calls = _merged(plan, jnp.result_type(inputs.effective_mass_kg))
     parts = [_strided(_call(_take(inputs, index), static, _take(protector, index), dt, n_steps),
                       plan, dt) for index, static, dt, n_steps in calls]
