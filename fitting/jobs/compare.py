@@ -143,7 +143,8 @@ def run_model(targets, law, inputs, contact, work, args):
     cal = bayes.prepare(targets, law=law, inputs=inputs, contact=contact)
     post = bayes.sample(cal, chains=args.chains, draws=args.draws, warmup=args.warmup,
                         workers=args.workers, progress=sys.stderr.isatty(),
-                        max_tree_depth=args.max_tree_depth)
+                        max_tree_depth=args.max_tree_depth, target_accept=args.target_accept,
+                        dense_mass=args.dense_mass)
     idata = bayes.inference_data(post.calibration, post)
     idata.to_netcdf(folder / "posterior.nc")
     loo = az.loo(idata, pointwise=True)
@@ -168,7 +169,8 @@ def run_model(targets, law, inputs, contact, work, args):
               "min_ess": float(summary["ess"].min()), "draws_with_peaks_reached": reached,
               "draws_with_steps_covered": covered,
               "sampler": f"NUTS {args.chains} x {args.draws} after {args.warmup}, tree depth "
-                         f"<= {args.max_tree_depth}",
+                         f"<= {args.max_tree_depth}, target acceptance {args.target_accept}, "
+                         f"{'dense' if args.dense_mass else 'diagonal'} mass matrix",
               "median": dict(zip(post.calibration.names,
                                                                     median.tolist())),
               **check}
@@ -395,6 +397,11 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--max-tree-depth", type=int, default=6,
                         help="NUTS's largest tree depth (2^depth leapfrog steps per draw)")
+    parser.add_argument("--target-accept", type=float, default=0.9,
+                        help="NUTS's target acceptance probability during warm-up")
+    parser.add_argument("--dense-mass", action="store_true",
+                        help="adapt a dense mass matrix (the parameters' correlations) "
+                             "instead of a diagonal one")
     parser.add_argument("--no-ship", action="store_true", help="compare, ship nothing")
     parser.add_argument("--run", default=time.strftime("%Y-%m-%d", time.gmtime()),
                         help="this run's label in the tables' `run` column (default: today)")
