@@ -357,7 +357,10 @@ def predictor(cal):
     def f(theta):
         factors = log_factors(cal, theta)
         return _observed(cal, factors, *responses(factors))
-    return f
+    # Compiled as one program: numpyro runs the model once outside any trace
+    # (to find its sites and a valid start), which would otherwise execute,
+    # and compile, the simulation operation by operation.
+    return jax.jit(f)
 
 
 def predict(cal, theta):
