@@ -21,9 +21,10 @@ def test_the_stack_s_fast_paths_change_no_result():
     # up and away, pad and floor unloaded), at the step each pad's reached
     # compression needs, rigid floors with a step that leaves the floor out.
     # 400 rows of the wide domain (floors 0.5 mm-20 cm, 1e4-1e7 N/m, up to
-    # 4 kg; bodies of 5-60 kg) under random pads of 5-30 mm; this seed holds a
-    # subject whose first impact a weaker stop rule (the pad unloaded, without
-    # the body moving away) cuts short.
+    # 4 kg; bodies of 5-60 kg) under random pads of 5-30 mm. A stop rule without
+    # the stack's own settled test (stopping once the compression is below 90 %
+    # of its maximum) cuts a second impact short here (row 374), which the
+    # comparison with the runs to the end finds.
     p = wide_batch(400, 2)
     pads = _pads(400, 2, 0.005, 0.03)
     cfg = runner.config(p, spring="exact", protector=pads)
@@ -36,31 +37,40 @@ def test_the_stack_s_fast_paths_change_no_result():
     for group in plan.groups:
         at = group.index
         sub = jax.tree.map(lambda x: np.asarray(x)[at], (p, pads))
-        # (1) The early exit is only a shortcut: each group of the plan in one
-        # fixed-length scan, its results frozen at the same stop, is the same
-        # arithmetic up to the stop, which XLA fuses differently inside a
-        # while loop and a scan of scans (the stack's longer expressions):
-        # 1.4e-15 relative measured, 1e-13 allowed; the refined peak time
-        # divides by the parabola's curvature, which amplifies rounding about
-        # 100-fold: 1e-11. The rigid-floor step against the general one: the
-        # same equations with x_f = 0 (1e-15 measured; 1e-13).
-        frozen = runner.kernel(sub[0], group.cfg._replace(fixed_length=True), sub[1])
+        # (1) The early exit is only a shortcut: each group run to its end
+        # time without it gives the same results wherever the body, once it
+        # left, did not come down again. The same arithmetic up to the stop,
+        # which XLA fuses differently inside a while loop and a plain scan
+        # (the stack's longer expressions): 1.4e-15 relative measured, 1e-13
+        # allowed; the refined peak time divides by the parabola's curvature,
+        # which amplifies rounding about 100-fold: 1e-11. The rigid-floor step
+        # against the general one: the same equations with x_f = 0 (1e-15
+        # measured; 1e-13).
+        full = runner.kernel(sub[0], group.cfg._replace(early_exit=False), sub[1])
+        same = np.isclose(np.asarray(full.peak_force_N), planned.peak_force_N[at],
+                          rtol=1e-12, atol=0)
         for field in fields:
-            np.testing.assert_allclose(getattr(planned, field)[at],
-                                       np.asarray(getattr(frozen, field)), err_msg=field,
+            np.testing.assert_allclose(getattr(planned, field)[at][same],
+                                       np.asarray(getattr(full, field))[same], err_msg=field,
                                        rtol=1e-11 if field == "time_to_peak_s" else 1e-13)
         if group.cfg.rigid_floor:
-            general = runner.kernel(sub[0], group.cfg._replace(rigid_floor=False), sub[1])
-            np.testing.assert_allclose(general.peak_force_N, frozen.peak_force_N, rtol=1e-13)
-        # (2) The stop keeps the first impact: a run to the end differs only
-        # where, after the recorded peak, the body left the pad (force 0) and
-        # came down on it again (a light, heavily damped body bouncing).
-        full = runner.kernel(sub[0], group.cfg._replace(early_exit=False), sub[1])
-        later = np.flatnonzero(~np.isclose(np.asarray(full.peak_force_N),
-                                           planned.peak_force_N[at], rtol=1e-12, atol=0))
+            general = runner.kernel(sub[0], group.cfg._replace(rigid_floor=False,
+                                                               early_exit=False), sub[1])
+            np.testing.assert_allclose(general.peak_force_N, full.peak_force_N, rtol=1e-13)
+        later = np.flatnonzero(~same)
         if later.size == 0:
             continue
+        # (2) Where the run to the end differs, the stop kept the first impact:
+        # after the recorded peak the body left the pad (force 0) and came
+        # down on it again (a light, heavily damped body bouncing); and up to
+        # the stop the early exit is the fixed-length scan with its results
+        # frozen at the same stop.
         rows = jax.tree.map(lambda x: x[later], sub)
+        frozen = runner.kernel(rows[0], group.cfg._replace(fixed_length=True), rows[1])
+        for field in fields:
+            np.testing.assert_allclose(getattr(planned, field)[at[later]],
+                                       np.asarray(getattr(frozen, field)), err_msg=field,
+                                       rtol=1e-11 if field == "time_to_peak_s" else 1e-13)
         curves = runner.kernel(rows[0], group.cfg._replace(early_exit=False, trajectory=True),
                               rows[1])
         for j, i in enumerate(at[later]):
