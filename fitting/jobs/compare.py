@@ -174,6 +174,7 @@ def run_model(targets, law, inputs, contact, work, args):
               "median": dict(zip(post.calibration.names,
                                                                     median.tolist())),
               **check}
+    result["command"] = " ".join(["python -m fitting.jobs compare", *args.argv])
     (folder / "done.json").write_text(json.dumps(result, indent=1))
     print(f"{name}: elpd_loo {loo.elpd_loo:.1f} +- {loo.se:.1f}, sampled in "
           f"{post.sampling_time_s:.0f} s, max R-hat {result['max_r_hat']:.3f}, "
@@ -204,6 +205,7 @@ def comparison(work, models):
                                  "p_loo", "pareto_k_above_0.7")}
         row["contact"] = r.get("contact", KV)
         row["sampler"] = r.get("sampler", "")
+        row["sampled_by"] = r.get("command", "")
         row["parameters"] = len(r["median"])
         if ranked is not None:
             row.update(rank=int(ranked.loc[r["model"], "rank"]),
@@ -411,6 +413,7 @@ def main(argv=None):
     parser.add_argument("--report", action="store_true",
                         help="print the comparison of --work as Markdown; run nothing")
     args = parser.parse_args(argv)
+    args.argv = sys.argv[1:] if argv is None else list(argv)
     folder, work = Path(args.data), Path(args.work)
     if (args.report or args.models == []) and not any(
             (work / model_name(*m) / "done.json").exists() for m in MODELS):
@@ -428,10 +431,15 @@ def main(argv=None):
         run_model(targets, law, inputs, contact, work, args)
     table, val = comparison(work, MODELS)
     table["run"], val["run"] = args.run, args.run
-    # The rows of this run carry the command that made them.
+    # The rows of this run carry the command that made the table and, where a
+    # model was sampled by an earlier command into the same --work (which
+    # this one then skipped), that command too.
     command = " ".join(["python -m fitting.jobs compare", *(sys.argv[1:] if argv is None
                                                             else argv)])
-    table["note"] = val["note"] = f"fitted: {command}"
+    by = dict(zip(table["model"], table.pop("sampled_by")))
+    table["note"] = [f"fitted: {command}" + (f"; sampled by: {by[m]}" if by[m] and by[m] !=
+                                             command else "") for m in table["model"]]
+    val["note"] = val["model"].map(dict(zip(table["model"], table["note"])))
     best = str(table["model"][table["recommended"]].iloc[0]) if "rank" in table else \
         str(table["model"].iloc[0])
     if args.keep_earlier:
