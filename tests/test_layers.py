@@ -150,3 +150,13 @@ def test_the_comparison_recommends_a_converged_model_and_prefers_the_simpler_wit
     table["max_r_hat"] = [1.6, 1.01, 1.01]
     table["elpd_diff_se"] = [0.0, 1.0, 0.5]
     assert compare.recommended(table) == "b"   # a's chains disagree; c is 2 below b
+
+
+def test_a_row_sampled_by_an_earlier_command_names_it():
+    from fitting.jobs import compare
+
+    run = "python -m fitting.jobs compare --models a b --no-ship"
+    earlier = "python -m fitting.jobs compare --models a --dense-mass --no-ship"
+    assert compare.notes(run, [earlier, run, "", float("nan")]) == [
+        f"fitted: {run}; sampled by: {earlier}", f"fitted: {run}", f"fitted: {run}",
+        f"fitted: {run}"]

@@ -386,6 +386,14 @@ def _with_earlier(table, val, folder):
     return kept, val
 
 
+def notes(command, sampled_by):
+    """Each row's provenance note: the command that made the table, and the
+    one that sampled the model where that was another (an earlier run into
+    the same --work, which this one skipped)."""
+    return [f"fitted: {command}" + (f"; sampled by: {by}" if isinstance(by, str) and by
+                                    and by != command else "") for by in sampled_by]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m fitting.jobs compare", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -436,9 +444,7 @@ def main(argv=None):
     # this one then skipped), that command too.
     command = " ".join(["python -m fitting.jobs compare", *(sys.argv[1:] if argv is None
                                                             else argv)])
-    by = dict(zip(table["model"], table.pop("sampled_by")))
-    table["note"] = [f"fitted: {command}" + (f"; sampled by: {by[m]}" if by[m] and by[m] !=
-                                             command else "") for m in table["model"]]
+    table["note"] = notes(command, table.pop("sampled_by"))
     val["note"] = val["model"].map(dict(zip(table["model"], table["note"])))
     best = str(table["model"][table["recommended"]].iloc[0]) if "rank" in table else \
         str(table["model"].iloc[0])
