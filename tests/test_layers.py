@@ -150,6 +150,10 @@ def test_the_comparison_recommends_a_converged_model_and_prefers_the_simpler_wit
     table["max_r_hat"] = [1.6, 1.01, 1.01]
     table["elpd_diff_se"] = [0.0, 1.0, 0.5]
     assert compare.recommended(table) == "b"   # a's chains disagree; c is 2 below b
+    # Against b, the first converged model, c's difference has its own standard
+    # error (1.2, from az.compare over b and c): within 2 of it, and simpler.
+    table["elpd_diff_se_converged"] = [float("nan"), 0.0, 1.2]
+    assert compare.recommended(table) == "c"
 
 
 def test_a_row_sampled_by_an_earlier_command_names_it():

@@ -195,6 +195,12 @@ def comparison(work, models):
         idatas[results[-1]["model"]] = az.from_netcdf(folder / "posterior.nc")
         vals.append(pd.read_csv(folder / "validation.csv"))
     ranked = az.compare(idatas, ic="loo") if len(idatas) > 1 else None
+    # The differences the rule weighs are against the first converged model:
+    # az.compare again over the converged ones alone (their standard errors
+    # of the difference to that model; az.compare's dse is to its own first).
+    ok = {m: d for (m, d), r in zip(idatas.items(), results)
+          if r["max_r_hat"] <= CONVERGED_R_HAT}
+    among_ok = az.compare(ok, ic="loo") if 1 < len(ok) < len(idatas) else None
     rows = []
     for r, val in zip(results, vals):
         s = validation_summary(val.assign(error_unit=val["error_unit"]))
@@ -212,6 +218,9 @@ def comparison(work, models):
                        elpd_diff=float(ranked.loc[r["model"], "elpd_diff"]),
                        elpd_diff_se=float(ranked.loc[r["model"], "dse"]),
                        weight=float(ranked.loc[r["model"], "weight"]))
+        if among_ok is not None:
+            row["elpd_diff_se_converged"] = (float(among_ok.loc[r["model"], "dse"])
+                                             if r["model"] in among_ok.index else np.nan)
         row.update(
             loso_forces_stiffness_median_pct=float(np.median(np.abs(forces["error"]))),
             loso_forces_stiffness_median_pct_lau2022=float(
@@ -252,10 +261,14 @@ def recommended(table):
     tie). The rule is set before any held-out error is looked at: the
     leave-one-study-out columns are reported, not used to choose."""
     ok = table[table["max_r_hat"] <= CONVERGED_R_HAT]
+    # The standard error of each difference is to that first model: where the
+    # table's first (az.compare's rank 0) did not converge, its dse column is
+    # to another model, and elpd_diff_se_converged holds the one to use.
+    se = "elpd_diff_se" if len(ok) in (0, len(table)) or "elpd_diff_se_converged" not in ok \
+        else "elpd_diff_se_converged"
     table = ok if len(ok) else table
     first = table["elpd_loo"].max()
-    close = table[first - table["elpd_loo"]
-                  <= DISTINCT_SE * table["elpd_diff_se"].fillna(0.0)]
+    close = table[first - table["elpd_loo"] <= DISTINCT_SE * table[se].fillna(0.0)]
     close = close.sort_values(["parameters", "rank"])
     return str(close["model"].iloc[0])
 
