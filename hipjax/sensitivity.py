@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from hipjax import api, frame as _frame, runner, options
+from hipjax import api, frame as _frame, runner, options, tissue
 from hipjax.subjects import Subjects, resolve
 
 # Subject-level quantities: (column name, Subjects field, how the model uses it)
@@ -21,6 +21,18 @@ SUBJECT_INPUTS = ("height_m", "mass_kg", "velocity_m_s", "effective_mass_kg",
                   "tissue_stiffness_N_per_m", "tissue_thickness_m", "tissue_damping_N_s_per_m",
                   "floor_stiffness_N_per_m", "floor_thickness_m", "floor_damping_ratio")
 CONSTANTS = ("threshold_1", "threshold_2", "stage2_factor", "stage3_factor")
+
+
+def law_constants(law):
+    """The model constants of a tissue law beyond the trilinear spring's: the
+    skeleton's stiffness in series, the power law's exponent, the bottoming
+    term's onset and steepness."""
+    law = options.SpringLaw(law)
+    extra = {options.SpringLaw.SERIES: ("skeletal_stiffness_kN_per_m",),
+             options.SpringLaw.POWER: ("power_exponent",)}.get(law, ())
+    if tissue.bottoms_out(law):
+        extra += ("densification_onset", "densification_factor")
+    return extra
 
 
 def _as_given(subjects, inputs):
@@ -51,6 +63,8 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     `through`: "direct" for a quantity held as given, "model" for height and
     body mass acting through the fall model and the BMI regressions.
 
+    Model constants: the trilinear spring's (CONSTANTS) and the tissue law's
+    own (law_constants: under the series law the skeleton's stiffness).
     Floor quantities are reported only for compliant floors. protector: a
     catalogue protector for rows whose `protector` cell is empty or missing
     (as in predict); padded rows are differentiated through the stack.
@@ -89,7 +103,7 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
                 continue
             rows.append(_row(i, name, value[i], d[i], peaks[i],
                              "model" if name in ("height_m", "mass_kg") else "direct"))
-    for name in CONSTANTS:
+    for name in CONSTANTS + law_constants(law):
         value = float(np.asarray(getattr(params, name)))
         tp = zero_p.replace(**{name: jnp.ones_like(getattr(params, name))})
         d = np.asarray(jvp(given, params, _zero_tangent(given), tp))

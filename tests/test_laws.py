@@ -254,3 +254,26 @@ def test_the_series_calibration_moves_the_skeleton_with_exact_derivatives():
     made = bayes.parameter_set_at(cal, theta, "x")
     assert made.spring_law == "series"
     assert float(made.skeletal_stiffness_kN_per_m) == pytest.approx(100 * np.exp(0.4), rel=1e-12)
+
+
+def test_sensitivity_reports_the_skeleton_under_the_series_law():
+    # The series law's own constant, the skeleton's stiffness, is among the
+    # elasticities, and its derivative is the central difference of predict's
+    # peaks (h = 1e-4 relative: truncation ~1e-8, round-off ~1e-11; 1e-6 covers
+    # both). Under the nested law it is not reported: the law does not use it.
+    from hipjax import sensitivity
+
+    frame = pd.DataFrame({"sex": ["F"], "height_m": [1.62], "mass_kg": [60.0]})
+    table = sensitivity.local(frame, spring_law="series")
+    row = table[table.quantity == "skeletal_stiffness_kN_per_m"]
+    assert len(row) == 1
+    base = hipjax.load_parameter_set("lau2022")
+    ks = float(base.skeletal_stiffness_kN_per_m)
+    h = 1e-4 * ks
+    up, down = (hipjax.predict(frame, parameter_set=base.replace(
+        skeletal_stiffness_kN_per_m=ks + s), spring_law="series").peak_force_N[0]
+        for s in (h, -h))
+    assert float(row.d_peak.iloc[0]) == pytest.approx((up - down) / (2 * h), rel=1e-6)
+    assert 0 < float(row.elasticity.iloc[0]) < 1
+    nested = sensitivity.local(frame)
+    assert "skeletal_stiffness_kN_per_m" not in set(nested.quantity)
