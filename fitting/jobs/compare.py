@@ -261,11 +261,10 @@ def recommended(table):
     tie). The rule is set before any held-out error is looked at: the
     leave-one-study-out columns are reported, not used to choose."""
     ok = table[table["max_r_hat"] <= CONVERGED_R_HAT]
-    # The standard error of each difference is to that first model: where the
-    # table's first (az.compare's rank 0) did not converge, its dse column is
-    # to another model, and elpd_diff_se_converged holds the one to use.
-    se = "elpd_diff_se" if len(ok) in (0, len(table)) or "elpd_diff_se_converged" not in ok \
-        else "elpd_diff_se_converged"
+    # The standard error of each difference is to that first model: where some
+    # model did not converge, comparison() writes elpd_diff_se_converged (to
+    # the first converged one); az.compare's dse may be to another.
+    se = "elpd_diff_se_converged" if "elpd_diff_se_converged" in table else "elpd_diff_se"
     table = ok if len(ok) else table
     first = table["elpd_loo"].max()
     close = table[first - table["elpd_loo"] <= DISTINCT_SE * table[se].fillna(0.0)]
@@ -455,8 +454,7 @@ def main(argv=None):
     # The rows of this run carry the command that made the table and, where a
     # model was sampled by an earlier command into the same --work (which
     # this one then skipped), that command too.
-    command = " ".join(["python -m fitting.jobs compare", *(sys.argv[1:] if argv is None
-                                                            else argv)])
+    command = " ".join(["python -m fitting.jobs compare", *args.argv])
     table["note"] = notes(command, table.pop("sampled_by"))
     val["note"] = val["model"].map(dict(zip(table["model"], table["note"])))
     best = str(table["model"][table["recommended"]].iloc[0]) if "rank" in table else \
