@@ -40,12 +40,13 @@ SET_NAME = "hipjax-calibrated"
 COMMAND = "python -m fitting.jobs compare --data data"
 SOURCE = "hipjax model comparison on data/calibration_targets.csv"
 # (law, inputs, contact): every law with and without the input sub-models,
-# under the paper's Kelvin-Voigt damping; and the nested law with inputs under
-# Hunt-Crossley damping (hipjax.tissue.CONTACTS), whose force starts from zero
-# at first contact instead of jumping by c v.
+# under the paper's Kelvin-Voigt damping; and under Hunt-Crossley damping
+# (hipjax.tissue.CONTACTS), whose force starts from zero at first contact
+# instead of jumping by c v, the nested law with inputs and the series law.
 KV, HC = options.Contact.KELVIN_VOIGT.value, options.Contact.HUNT_CROSSLEY.value
 MODELS = tuple((law, inputs, KV) for inputs in (True, False)
-               for law in ("nested", "bottoming", "power", "series")) + (("nested", True, HC),)
+               for law in ("nested", "bottoming", "power", "series")) + (
+    ("nested", True, HC), ("series", False, HC))
 # The standing-fall cohort of the compression check: 400 adults, 1.5-1.9 m,
 # BMI 18-35, both sexes, rigid floor; jack-knife falls, and video falls.
 COHORT_SIZE = 400
