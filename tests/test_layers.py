@@ -164,3 +164,61 @@ def test_a_row_sampled_by_an_earlier_command_names_it():
     assert compare.notes(run, [earlier, run, "", float("nan")]) == [
         f"fitted: {run}; sampled by: {earlier}", f"fitted: {run}", f"fitted: {run}",
         f"fitted: {run}"]
+
+
+def test_also_ship_writes_a_second_set_beside_the_recommended_one(tmp_path, capsys):
+    # --also-ship MODEL=SET: refused before any work where MODEL is unknown or
+    # unfinished, SET is the recommended set's or another job's, or --no-ship
+    # is given; else the model's set is written next to hipjax-calibrated,
+    # whose rows stay as they were.
+    import shutil
+
+    import arviz as az
+    import numpy as np
+    import pandas as pd
+
+    from hipjax import data
+    from fitting import bayes
+    from fitting.jobs import compare
+
+    for name in ("parameters.csv", "parameter_sets.csv", "damping_recovered.csv"):
+        shutil.copy(data.data_dir() / name, tmp_path / name)
+    for pair, words in (("nope=x", "MODEL one of"), ("series=hipjax-calibrated", "new name"),
+                        ("series=lau2022", "new name"), ("series=Bad_Name", "new name")):
+        with pytest.raises(ValueError, match=words):
+            compare._also_ship([pair], tmp_path)
+    with pytest.raises(ValueError, match="--no-ship"):
+        compare._also_ship(["series=x"], tmp_path, no_ship=True)
+    work = tmp_path / "work"
+    assert compare.main(["--data", str(tmp_path), "--work", str(work), "--models", "series",
+                         "--also-ship", "power=p"]) == 2
+    assert "power has not finished" in capsys.readouterr().err and not work.exists()
+    # A finished series+hunt_crossley of 8 draws, shipped as "hc-test".
+    cal = bayes.prepare(data.load_calibration_targets(), law="series", contact="hunt_crossley")
+    rng = np.random.default_rng(0)
+    theta = 0.1 * rng.standard_normal((8, len(cal.names)))
+    folder = work / "series+hunt_crossley"
+    folder.mkdir(parents=True)
+    np.savez(folder / "draws.npz", theta=theta, names=np.array(cal.names),
+             sigma_model=np.full(8, 0.2), tau=np.full(8, 0.2))
+    az.from_dict({n: theta[None, :, i] for i, n in enumerate(cal.names)}).to_netcdf(
+        folder / "posterior.nc")
+    before = pd.read_csv(tmp_path / "parameters.csv", dtype=str, keep_default_na=False)
+    compare.ship(data.load_calibration_targets(), work, "series+hunt_crossley", tmp_path,
+                 None, "hc-test")
+    after = pd.read_csv(tmp_path / "parameters.csv", dtype=str, keep_default_na=False)
+    pd.testing.assert_frame_equal(after[after.parameter_set != "hc-test"].reset_index(drop=True),
+                                  before[before.parameter_set != "hc-test"].reset_index(drop=True))
+    mine = after[after.parameter_set == "hc-test"].set_index(["name", "sex"])["value"]
+    k_s = float(data.load_parameters().query("parameter_set == 'lau2022' and "
+                                             "name == 'skeletal_stiffness_kN_per_m'").value.iloc[0])
+    at = dict(zip(cal.names, np.median(theta, axis=0)))
+    assert np.isclose(float(mine["skeletal_stiffness_kN_per_m", ""]),
+                      k_s * np.exp(at["log_ks"]), rtol=1e-5)
+    sets = pd.read_csv(tmp_path / "parameter_sets.csv", dtype=str, keep_default_na=False)
+    row = sets.set_index("parameter_set").loc["hc-test"]
+    assert (row.spring_law, row.contact) == ("series", "hunt_crossley")
+    assert "not the recommended model" in row.description
+    assert "hipjax-calibrated" in set(sets.parameter_set)
+    assert (tmp_path / "damping_hc-test.csv").exists()
+    assert len(pd.read_csv(tmp_path / "posterior_hc-test.csv", comment="#")) == 8

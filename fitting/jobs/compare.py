@@ -22,6 +22,7 @@ in --work as Markdown, running nothing.
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -283,9 +284,10 @@ def _provenance(frame, location="", note=""):
     return out
 
 
-def ship(targets, work, name, folder, args):
-    """The recommended model as the parameter set SET_NAME: its rows in
-    parameters.csv and parameter_sets.csv, its damping table and draws."""
+def ship(targets, work, name, folder, args, set_name=SET_NAME):
+    """A finished model as the parameter set `set_name` (default SET_NAME, the
+    recommended model's): its rows in parameters.csv and parameter_sets.csv,
+    its damping table and draws."""
     import arviz as az
 
     law, inputs, contact = next(m for m in MODELS if model_name(*m) == name)
@@ -293,12 +295,12 @@ def ship(targets, work, name, folder, args):
     saved = np.load(work / name / "draws.npz")
     theta = saved["theta"]
     median = np.median(theta, axis=0)
-    params = bayes.parameter_set_at(cal, median, SET_NAME)
+    params = bayes.parameter_set_at(cal, median, set_name)
     base = cal.params
     rows = []
 
     def row(field, sex, value, unit):
-        rows.append({"parameter_set": SET_NAME, "name": field, "sex": sex,
+        rows.append({"parameter_set": set_name, "name": field, "sex": sex,
                      "value": f"{float(value):.6g}", "unit": unit, "source": SOURCE,
                      "location": "posterior median", "doi": "", "obtained": "fitted",
                      "note": f"fitted: {COMMAND} (model {name}); other constants as lau2022"})
@@ -318,15 +320,17 @@ def ship(targets, work, name, folder, args):
         if not np.isclose(float(getattr(params, field)), float(getattr(base, field))):
             row(field, "", getattr(params, field), unit)
     kept = pd.read_csv(folder / "parameters.csv", dtype=str, keep_default_na=False)
-    kept = kept[kept["parameter_set"] != SET_NAME]
+    kept = kept[kept["parameter_set"] != set_name]
     io.write_csv(pd.concat([kept, pd.DataFrame(rows)], ignore_index=True),
                  folder / "parameters.csv")
     sets = pd.read_csv(folder / "parameter_sets.csv", dtype=str, keep_default_na=False)
-    sets = sets[sets["parameter_set"] != SET_NAME]
+    sets = sets[sets["parameter_set"] != set_name]
+    what = (f"the model data/model_comparison.csv recommends ({name})" if set_name == SET_NAME
+            else f"{name} from data/model_comparison.csv, not the recommended model "
+                 f"({SET_NAME} is)")
     sets = pd.concat([sets, pd.DataFrame([{
-        "parameter_set": SET_NAME, "spring_law": law, "contact": cal.contact,
-        "description": f"the model data/model_comparison.csv recommends ({name}): "
-                       "posterior medians, draws in posterior_" + SET_NAME + ".csv",
+        "parameter_set": set_name, "spring_law": law, "contact": cal.contact,
+        "description": f"{what}: posterior medians, draws in posterior_{set_name}.csv",
         "source": SOURCE, "location": "posterior median", "doi": "", "obtained": "fitted"}])])
     io.write_csv(sets, folder / "parameter_sets.csv")
     factor = float(np.exp(median[cal.names.index("log_c")]))
@@ -337,10 +341,10 @@ def ship(targets, work, name, folder, args):
         damping[column] = ""
     damping["combination"] = f"lau2022 recovered table x {factor:.4f}"
     io.write_csv(_provenance(damping, "posterior median damping factor"),
-                 folder / f"damping_{SET_NAME}.csv")
+                 folder / f"damping_{set_name}.csv")
     io.write_csv(_provenance(draws_table(cal, theta, saved, median), "NUTS draw",
                              "; damping and thickness factors relative to the set's medians"),
-                 folder / hposterior.draws_file(SET_NAME).name)
+                 folder / hposterior.draws_file(set_name).name)
     idata = az.from_netcdf(work / name / "posterior.nc")
     return params, idata
 
@@ -426,6 +430,9 @@ def main(argv=None):
                         help="adapt a dense mass matrix (the parameters' correlations) "
                              "instead of a diagonal one")
     parser.add_argument("--no-ship", action="store_true", help="compare, ship nothing")
+    parser.add_argument("--also-ship", action="append", default=[], metavar="MODEL=SET",
+                        help="also ship the finished model MODEL as the parameter set SET "
+                             f"(beside {SET_NAME}, the recommended model's; repeatable)")
     parser.add_argument("--run", default=time.strftime("%Y-%m-%d", time.gmtime()),
                         help="this run's label in the tables' `run` column (default: today)")
     parser.add_argument("--keep-earlier", action="store_true",
@@ -436,6 +443,17 @@ def main(argv=None):
     args = parser.parse_args(argv)
     args.argv = sys.argv[1:] if argv is None else list(argv)
     folder, work = Path(args.data), Path(args.work)
+    try:
+        also = _also_ship(args.also_ship, folder, no_ship=args.no_ship)
+    except ValueError as e:
+        print(f"python -m fitting.jobs compare: {e}", file=sys.stderr)
+        return 2
+    for model, set_name in also:
+        if not (work / model / "done.json").exists() and args.models is not None \
+                and model not in args.models:
+            print(f"python -m fitting.jobs compare: --also-ship {model}={set_name}: {model} "
+                  f"has not finished in {work} and is not among --models", file=sys.stderr)
+            return 2
     if (args.report or args.models == []) and not any(
             (work / model_name(*m) / "done.json").exists() for m in MODELS):
         print(f"python -m fitting.jobs compare: no finished model in {work} (a model's folder "
@@ -476,4 +494,37 @@ def main(argv=None):
     if not args.no_ship and len(table):
         print(f"shipping {best} as {SET_NAME}", file=sys.stderr)
         ship(targets, work, best, folder, args)
+    for model, set_name in also:
+        if not (work / model / "done.json").exists():
+            print(f"python -m fitting.jobs compare: --also-ship {model}={set_name}: {model} has "
+                  f"not finished in {work} (no done.json); run it with --models {model}",
+                  file=sys.stderr)
+            return 2
+        print(f"shipping {model} as {set_name}", file=sys.stderr)
+        ship(targets, work, model, folder, args, set_name)
     return 0
+
+
+def _also_ship(pairs, folder, *, no_ship=False):
+    """--also-ship's MODEL=SET pairs, checked: a model of MODELS, a new set
+    name (letters, digits, '-') that is not the recommended set's nor that of
+    a set this job did not write."""
+    if pairs and no_ship:
+        raise ValueError("--also-ship and --no-ship: ship something or nothing")
+    names = [model_name(*m) for m in MODELS]
+    path = folder / "parameter_sets.csv"
+    sets = pd.read_csv(path, dtype=str, keep_default_na=False) if path.exists() else \
+        pd.DataFrame(columns=["parameter_set", "source"])
+    foreign = set(sets.loc[sets["source"] != SOURCE, "parameter_set"])
+    out = []
+    for pair in pairs:
+        model, sep, set_name = pair.partition("=")
+        if not sep or model not in names:
+            raise ValueError(f"--also-ship {pair!r}: MODEL=SET with MODEL one of {names}")
+        if not re.fullmatch(r"[a-z0-9][a-z0-9-]*", set_name) or set_name == SET_NAME \
+                or set_name in foreign:
+            raise ValueError(f"--also-ship {pair!r}: SET must be a new name of lower-case "
+                             f"letters, digits and '-', not {SET_NAME} nor one of "
+                             f"{sorted(foreign)}")
+        out.append((model, set_name))
+    return out
