@@ -277,3 +277,18 @@ def test_sensitivity_reports_the_skeleton_under_the_series_law():
     assert 0 < float(row.elasticity.iloc[0]) < 1
     nested = sensitivity.local(frame)
     assert "skeletal_stiffness_kN_per_m" not in set(nested.quantity)
+
+
+def test_fit_calibrates_every_law_the_calibration_knows(capsys):
+    # `hipjax fit --law` offers every law fitting.bayes can calibrate (all
+    # but the stage law, whose force jumps), the shipped sets' series law too.
+    import re
+
+    from hipjax import cli
+    from fitting import bayes
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["fit", "--help"])
+    assert e.value.code == 0
+    choices = re.search(r"--law \{([a-z,]+)\}", capsys.readouterr().out).group(1).split(",")
+    assert sorted(choices) == sorted(set(bayes.LAW_PARAMETERS) - {"stage"})

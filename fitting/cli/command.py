@@ -46,7 +46,7 @@ def add_command(sub, make_parser, sets):
     f.add_argument("--bmi-classes", default=None,
                    help="lsq only: damping class scheme: who4, who3 or sex (the set's if not "
                         "given)")
-    f.add_argument("--law", default=None, choices=["nested", "bottoming", "power"],
+    f.add_argument("--law", default=None, choices=["nested", "bottoming", "power", "series"],
                    type=str.lower, help="map, nuts: the tissue law calibrated (the parameter "
                    "set's if not given)")
     f.add_argument("--contact", default=None, choices=options.values(options.Contact),
