@@ -176,7 +176,7 @@ def run_model(targets, law, inputs, contact, work, args):
               "median": dict(zip(post.calibration.names,
                                                                     median.tolist())),
               **check}
-    result["command"] = " ".join(["python -m fitting.jobs compare", *args.argv])
+    result["command"] = args.command
     (folder / "done.json").write_text(json.dumps(result, indent=1))
     print(f"{name}: elpd_loo {loo.elpd_loo:.1f} +- {loo.se:.1f}, sampled in "
           f"{post.sampling_time_s:.0f} s, max R-hat {result['max_r_hat']:.3f}, "
@@ -441,19 +441,15 @@ def main(argv=None):
     parser.add_argument("--report", action="store_true",
                         help="print the comparison of --work as Markdown; run nothing")
     args = parser.parse_args(argv)
-    args.argv = sys.argv[1:] if argv is None else list(argv)
+    args.command = " ".join(["python -m fitting.jobs compare",
+                             *(sys.argv[1:] if argv is None else argv)])
     folder, work = Path(args.data), Path(args.work)
     try:
-        also = _also_ship(args.also_ship, folder, no_ship=args.no_ship)
+        also = _also_ship(args.also_ship, folder, no_ship=args.no_ship, work=work,
+                          models=args.models)
     except ValueError as e:
         print(f"python -m fitting.jobs compare: {e}", file=sys.stderr)
         return 2
-    for model, set_name in also:
-        if not (work / model / "done.json").exists() and args.models is not None \
-                and model not in args.models:
-            print(f"python -m fitting.jobs compare: --also-ship {model}={set_name}: {model} "
-                  f"has not finished in {work} and is not among --models", file=sys.stderr)
-            return 2
     if (args.report or args.models == []) and not any(
             (work / model_name(*m) / "done.json").exists() for m in MODELS):
         print(f"python -m fitting.jobs compare: no finished model in {work} (a model's folder "
@@ -473,8 +469,7 @@ def main(argv=None):
     # The rows of this run carry the command that made the table and, where a
     # model was sampled by an earlier command into the same --work (which
     # this one then skipped), that command too.
-    command = " ".join(["python -m fitting.jobs compare", *args.argv])
-    table["note"] = notes(command, table.pop("sampled_by"))
+    table["note"] = notes(args.command, table.pop("sampled_by"))
     val["note"] = val["model"].map(dict(zip(table["model"], table["note"])))
     best = str(table["model"][table["recommended"]].iloc[0]) if "rank" in table else \
         str(table["model"].iloc[0])
@@ -495,20 +490,16 @@ def main(argv=None):
         print(f"shipping {best} as {SET_NAME}", file=sys.stderr)
         ship(targets, work, best, folder, args)
     for model, set_name in also:
-        if not (work / model / "done.json").exists():
-            print(f"python -m fitting.jobs compare: --also-ship {model}={set_name}: {model} has "
-                  f"not finished in {work} (no done.json); run it with --models {model}",
-                  file=sys.stderr)
-            return 2
         print(f"shipping {model} as {set_name}", file=sys.stderr)
         ship(targets, work, model, folder, args, set_name)
     return 0
 
 
-def _also_ship(pairs, folder, *, no_ship=False):
-    """--also-ship's MODEL=SET pairs, checked: a model of MODELS, a new set
-    name (letters, digits, '-') that is not the recommended set's nor that of
-    a set this job did not write."""
+def _also_ship(pairs, folder, *, no_ship=False, work=None, models=None):
+    """--also-ship's MODEL=SET pairs, checked: a model of MODELS that has
+    finished in `work` or is among the `models` this run samples (None: all),
+    and a new set name (letters, digits, '-') that is not the recommended
+    set's nor that of a set this job did not write."""
     if pairs and no_ship:
         raise ValueError("--also-ship and --no-ship: ship something or nothing")
     names = [model_name(*m) for m in MODELS]
@@ -526,5 +517,9 @@ def _also_ship(pairs, folder, *, no_ship=False):
             raise ValueError(f"--also-ship {pair!r}: SET must be a new name of lower-case "
                              f"letters, digits and '-', not {SET_NAME} nor one of "
                              f"{sorted(foreign)}")
+        if work is not None and models is not None and model not in models \
+                and not (work / model / "done.json").exists():
+            raise ValueError(f"--also-ship {pair!r}: {model} has not finished in {work} and "
+                             "is not among --models")
         out.append((model, set_name))
     return out
