@@ -112,7 +112,8 @@ def test_compare_without_finished_models_says_so(tmp_path, capsys):
 
 def test_a_partial_comparison_keeps_the_earlier_rows_of_models_it_did_not_run(tmp_path):
     # A rerun of some models replaces their rows; the others stay, marked
-    # with the run they were compared in, and none of them is recommended.
+    # with the run they were compared in, and none of them is recommended
+    # where this run ships its own choice.
     import pandas as pd
 
     from fitting.jobs import compare
@@ -133,6 +134,11 @@ def test_a_partial_comparison_keeps_the_earlier_rows_of_models_it_did_not_run(tm
     assert float(kept.set_index("model").loc["b", "elpd_loo"]) == -0.5
     assert sorted(kept_val["model"]) == ["a", "b", "c", "d"]
     assert set(kept_val.loc[kept_val["model"] == "a", "run"]) == {"old"}
+    # The kept rows keep the notes that name the commands that made them.
+    assert list(kept["note"].iloc[2:]) == ["n", "n"]
+    # A run that ships nothing (--no-ship) leaves the shipped set's row recommended.
+    kept, _ = compare._with_earlier(table, val, tmp_path, ships=False)
+    assert list(kept["recommended"]) == [False, False, True, False]
 
 
 def test_the_comparison_recommends_a_converged_model_and_prefers_the_simpler_within_2_se():

@@ -379,28 +379,42 @@ def markdown(table):
 
 
 PROVENANCE = ["source", "location", "doi", "obtained", "note"]
+REWRITTEN = [c for c in PROVENANCE if c != "note"]
 
 
-def _with_earlier(table, val, folder):
+def _with_earlier(table, val, folder, ships=True):
     """table and val with the rows of models this run did not sample kept
     from folder's earlier comparison (their rank, elpd_diff and its SE are
-    those of the run they were compared in: the `run` column says which)."""
+    those of the run they were compared in: the `run` column says which).
+    `recommended` marks the model that folder's hipjax-calibrated set holds:
+    this run's choice where the run ships it (ships), else the earlier one."""
     path, vpath = folder / "model_comparison.csv", folder / "model_comparison_validation.csv"
     if not path.exists():
         return table, val
     old = pd.read_csv(path)
-    old = old[~old["model"].isin(table["model"])].drop(columns=PROVENANCE, errors="ignore")
+    # Their notes (the commands that made them) stay; the rest of the
+    # provenance is the same for every row and written afresh.
+    old = old[~old["model"].isin(table["model"])].drop(columns=REWRITTEN, errors="ignore")
     if "run" not in old:
         old["run"] = "earlier"
-    old["recommended"] = False
-    kept = pd.concat([table, old], ignore_index=True)
+    if ships:
+        old["recommended"] = False
+    else:
+        table = table.assign(recommended=False)
+    kept = _in_order(pd.concat([table, old], ignore_index=True), old.columns)
     if vpath.exists():
         vold = pd.read_csv(vpath)
-        vold = vold[vold["model"].isin(old["model"])].drop(columns=PROVENANCE, errors="ignore")
+        vold = vold[vold["model"].isin(old["model"])].drop(columns=REWRITTEN, errors="ignore")
         if "run" not in vold:
             vold["run"] = vold["model"].map(dict(zip(old["model"], old["run"])))
-        val = pd.concat([val, vold], ignore_index=True)
+        val = _in_order(pd.concat([val, vold], ignore_index=True), vold.columns)
     return kept, val
+
+
+def _in_order(frame, columns):
+    """frame's columns in the earlier file's order, any new ones after."""
+    first = [c for c in columns if c in frame]
+    return frame[first + [c for c in frame if c not in first]]
 
 
 def notes(command, sampled_by):
@@ -474,7 +488,7 @@ def main(argv=None):
     best = str(table["model"][table["recommended"]].iloc[0]) if "rank" in table else \
         str(table["model"].iloc[0])
     if args.keep_earlier:
-        table, val = _with_earlier(table, val, folder)
+        table, val = _with_earlier(table, val, folder, ships=not args.no_ship)
         better = table[(table["run"] != args.run)
                        & (table["elpd_loo"] > float(table.loc[table["model"] == best,
                                                               "elpd_loo"].iloc[0]))]
