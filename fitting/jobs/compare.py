@@ -1,8 +1,9 @@
 """Job: the model comparison the data decide. Each tissue law (nested, bottoming,
 power, series), with and without the input sub-models calibrated (soft-tissue
 thickness per sex, the jack-knife's effective-mass fraction, the video
-fall's velocity), under Kelvin-Voigt damping (and the nested law with inputs
-under Hunt-Crossley damping too), is sampled on data/calibration_targets.csv (NUTS), scored
+fall's velocity), under Kelvin-Voigt damping (and under Hunt-Crossley damping
+the nested law with inputs and the series law with and without them), is
+sampled on data/calibration_targets.csv (NUTS), scored
 by PSIS-LOO (ArviZ: elpd with its standard error, az.compare) and by
 leave-one-study-out prediction (the posterior mode of the other studies,
 a plug-in predictive with the model's error scales), and checked on a
@@ -43,11 +44,12 @@ SOURCE = "hipjax model comparison on data/calibration_targets.csv"
 # (law, inputs, contact): every law with and without the input sub-models,
 # under the paper's Kelvin-Voigt damping; and under Hunt-Crossley damping
 # (hipjax.tissue.CONTACTS), whose force starts from zero at first contact
-# instead of jumping by c v, the nested law with inputs and the series law.
+# instead of jumping by c v, the nested law with inputs and the series law
+# with and without them.
 KV, HC = options.Contact.KELVIN_VOIGT.value, options.Contact.HUNT_CROSSLEY.value
 MODELS = tuple((law, inputs, KV) for inputs in (True, False)
                for law in ("nested", "bottoming", "power", "series")) + (
-    ("nested", True, HC), ("series", False, HC))
+    ("nested", True, HC), ("series", False, HC), ("series", True, HC))
 # The standing-fall cohort of the compression check: 400 adults, 1.5-1.9 m,
 # BMI 18-35, both sexes, rigid floor; jack-knife falls, and video falls.
 COHORT_SIZE = 400
