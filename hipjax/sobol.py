@@ -42,8 +42,13 @@ def check(distributions, ranges=None):
             raise ValueError(f"'{name}' is not a numeric input that can vary; inputs are "
                              f"{sorted(ranges)}")
         lo, hi, lo_open = ranges[name]
-        span = {"uniform": (a, b), "normal": (a - 5 * b, a + 5 * b),
-                "lognormal": (a * np.exp(-5 * b), a * np.exp(5 * b))}[kind]
+        if kind == "uniform":
+            span = (a, b)
+        elif kind == "normal":
+            span = (a - 5 * b, a + 5 * b)
+        else:
+            with np.errstate(over="ignore"):  # a huge sd of log reaches inf: refused below
+                span = (a * np.exp(-5 * b), a * np.exp(5 * b))
         if (span[0] <= lo if lo_open else span[0] < lo) or span[1] > hi:
             raise ValueError(f"{name}: {kind}({a:g}, {b:g}) reaches {span[0]:.3g}-{span[1]:.3g}, "
                              f"outside the input's valid range {'(' if lo_open else '['}{lo:g}, "

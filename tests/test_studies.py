@@ -326,3 +326,15 @@ def test_sobol_estimators_equal_salib_on_the_same_samples():
     # Same formulas on the same numbers: equal to rounding.
     np.testing.assert_allclose(s1, ref["S1"], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(st, ref["ST"], rtol=1e-9, atol=1e-12)
+
+
+def test_sobol_checks_a_wide_uniform_range_without_numpy_warnings():
+    """A uniform damping range of 300-900 N s/m is valid; checking it must not
+    evaluate the other kinds' spans (exp(5 * 900) overflows and warns), and a
+    lognormal whose sd of log is too large is refused by range, not by NaN."""
+    ranges = {"tissue_damping_N_s_per_m": (0.0, 1e5, False)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sobol.check({"tissue_damping_N_s_per_m": ("uniform", 300.0, 900.0)}, ranges)
+        with pytest.raises(ValueError, match="outside the input's valid range"):
+            sobol.check({"tissue_damping_N_s_per_m": ("lognormal", 500.0, 900.0)}, ranges)
