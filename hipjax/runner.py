@@ -20,6 +20,7 @@ import dataclasses
 import functools
 import itertools
 import math
+import sys
 from typing import NamedTuple
 
 import jax
@@ -641,7 +642,8 @@ def simulate_batch(inputs: ModelInputs, cfg: StepConfig, *, protector=None, grad
         batch_plan = plan(inputs, cfg, t_end=t_end)
         res = run_plan(batch_plan, inputs, None)
     else:
-        res, batch_plan = _planned_for_reach(inputs, protector, cfg, t_end, run_plan)
+        res, batch_plan = _planned_for_reach(inputs, protector, cfg, t_end, run_plan,
+                                             progress=progress)
     res = res._replace(time_step_s=batch_plan.time_step_s, step_resolved=batch_plan.resolved)
     if gradients:
         res = res._replace(gradients=batch_gradients(
@@ -698,9 +700,10 @@ def step_change(inputs: ModelInputs, cfg: StepConfig, res: Results, rows, *, pro
     return np.abs(np.asarray(coarse.peak_force_N, float) / fine - 1)
 
 
-def _planned_for_reach(inputs, protector, cfg, t_end, run_plan):
+def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
     """(results, the plan they ran at) for rows planned by the compressions
     their pads and tissues reach (see FIRST_REACH)."""
+    show = sys.stderr.isatty() if progress is None else bool(progress)
     n = inputs.effective_mass_kg.shape[0]
     pad = None if protector is None else np.where(
         protector.present, FIRST_REACH * np.asarray(_protector.crush_depth_m(protector), float),
@@ -717,6 +720,9 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan):
     rows = np.arange(n)
     res = None
     while rows.size:
+        if res is not None and show:
+            print(f"{rows.size:,} rows again at a finer step (their pad or tissue compressed "
+                  "further than the step was planned for)", file=sys.stderr, flush=True)
         sub = ModelInputs(*(x[rows] for x in inputs))
         sub_pads = None if protector is None else \
             _protector.ProtectorInputs(*(x[rows] for x in protector))
