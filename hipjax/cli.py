@@ -73,6 +73,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     try:
         _check_outputs(args)
+        _check_parameter_set(args)
         if hasattr(args, "before_jax"):
             args.before_jax(args)
         elif args.command in SIMULATING:
@@ -100,6 +101,22 @@ def main(argv=None):
               "This is a bug in hipjax or an input it should have refused; rerun with "
               "--debug for the full traceback, and please report it.", file=sys.stderr)
         return 1
+
+
+def _check_parameter_set(args):
+    """--parameter-set names a set of data/parameters.csv or a fit result .json
+    (that file is read, and checked, by the command)."""
+    name = getattr(args, "parameter_set", None)
+    if name is None or str(name).endswith(".json"):
+        return
+    from hipjax import params
+
+    known = {n.lower(): n for n in params.available()}
+    if name.lower() in known:
+        args.parameter_set = known[name.lower()]  # names are case-insensitive, as floors'
+        return
+    raise c.InputError(f"--parameter-set: unknown parameter set '{name}'; available: "
+                       f"{', '.join(params.available())}, or a `hipjax fit` result .json")
 
 
 def _check_outputs(args):

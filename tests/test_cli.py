@@ -68,6 +68,20 @@ def test_missing_flags_say_which():
     assert r.returncode == 2 and "--height-m" in r.stderr and "--mass-kg" in r.stderr
 
 
+def test_parameter_set_flag_is_checked_first_and_case_insensitive(capsys):
+    """An unknown --parameter-set is refused before any work, naming the flag
+    and the sets there are; a set's name in capitals is that set."""
+    for command in (["predict", "--sex", "F", "--height-m", "1.6", "--mass-kg", "60"],
+                    ["population", "--subjects", "5"], ["floor-design"]):
+        capsys.readouterr()
+        assert cli.main([*command, "--parameter-set", "/tmp"]) == 2, command
+        err = capsys.readouterr().err
+        assert "--parameter-set: unknown parameter set '/tmp'" in err and "lau2022" in err
+    args = cli.build_parser().parse_args(["population", "--parameter-set", "HIPJAX-Calibrated"])
+    cli._check_parameter_set(args)
+    assert args.parameter_set == "hipjax-calibrated"
+
+
 @pytest.mark.parametrize("argv", [["predict", "--help"], ["fit", "--help"],
                                   ["reproduce", "--help"]])
 def test_help(argv):
