@@ -47,7 +47,8 @@ def run(args):
     base = hipjax.load_parameter_set(args.parameter_set or "lau2022")
     cal = bayes.prepare(targets, base, law=args.law, contact=args.contact,
                         inputs=bool(args.inputs))
-    print(f"{args.method}: {cal.n_targets} measurements of {len(cal.studies)} stud(ies), law "
+    print(f"{args.method}: {cal.n_targets} measurements of {len(cal.studies)} "
+          f"{'study' if len(cal.studies) == 1 else 'studies'}, law "
           f"{cal.law}, contact {cal.contact}"
           f"{', input sub-models calibrated' if args.inputs else ''}; parameters "
           f"{list(cal.names)}", file=sys.stderr, flush=True)

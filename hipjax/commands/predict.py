@@ -133,7 +133,7 @@ def run(args):
     if args.plot:
         _plot(frame, out, run_options, args.plot)
     if args.output:
-        c.write_csv(out, args.output, f"{len(out)} rows")
+        c.write_csv(out, args.output, f"{len(out)} row{'' if len(out) == 1 else 's'}")
     elif args.json:
         print(out.to_json(orient="records", indent=1))
     elif len(out) == 1:
