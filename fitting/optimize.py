@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from hipjax import devices
+
 
 @dataclasses.dataclass
 class FitResult:
@@ -108,7 +110,7 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     Returns a FitResult; `converged` says whether the best start met gtol or
     stalled at a loss that no further L-BFGS step lowers.
     """
-    say = _progress(sys.stderr.isatty() if progress is None else progress)
+    say = _progress(devices.shows_progress(progress))
     rng = np.random.default_rng(seed)
     lower, upper = np.asarray(problem.lower), np.asarray(problem.upper)
     starts = [np.asarray(problem.z0 if z0 is None else z0, float)]

@@ -116,7 +116,7 @@ def _check_parameter_set(args):
         args.parameter_set = known[name.lower()]  # names are case-insensitive, as floors'
         return
     raise c.InputError(f"--parameter-set: unknown parameter set '{name}'; available: "
-                       f"{', '.join(params.available())}, or a `hipjax fit` result .json")
+                       f"{', '.join(known.values())}, or a `hipjax fit` result .json")
 
 
 def _check_outputs(args):

@@ -99,6 +99,11 @@ def default_chunk(dtype):
     return CHUNK_BYTES // size
 
 
+def shows_progress(progress) -> bool:
+    """Whether to print progress: `progress` if given, else only on a terminal."""
+    return sys.stderr.isatty() if progress is None else bool(progress)
+
+
 def map_chunked(fn, inputs, *, chunk_size=DEFAULT_CHUNK, devices=None, progress=None):
     """fn(chunk of inputs) -> pytree of arrays with the subject axis first,
     applied chunk by chunk over all local devices (and, in a multi-process run,
@@ -110,7 +115,7 @@ def map_chunked(fn, inputs, *, chunk_size=DEFAULT_CHUNK, devices=None, progress=
         chunk_size = default_chunk(max(x.dtype.itemsize for x in jax.tree.leaves(inputs)))
     if chunk_size < 1:
         raise ValueError(f"chunk_size {chunk_size} must be >= 1")
-    show = sys.stderr.isatty() if progress is None else progress
+    show = shows_progress(progress)
     if jax.process_count() > 1:
         return _distributed(fn, inputs, chunk_size, show)
     return _local(fn, inputs, chunk_size, devices, show)

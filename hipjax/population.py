@@ -62,7 +62,7 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     protectors = list(protectors or ["none"])
     # a protector is a catalogue name, or (label, {field: value}) for a custom pad
     labels = [p if isinstance(p, str) else p[0] for p in protectors]
-    show = progress or (progress is None and sys.stderr.isatty())
+    show = devices.shows_progress(progress)
     strength = risk.strength()
     rows, peaks = [], {}
     for name in floors:
@@ -214,7 +214,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     lam, mu = jnp.zeros(n), jnp.asarray(10.0)
     rounds = 1 if limit is None else min(6, max(steps // 10, 1))
     per_round = max(steps // rounds, 1)
-    history, show = [], sys.stderr.isatty() if progress is None else progress
+    history, show = [], devices.shows_progress(progress)
     best = None  # (peak, z) of the best design that keeps the constraint
     closest = None  # (largest fraction, z) when none does
     moved, round_peaks = np.inf, []
@@ -383,7 +383,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
     opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.1))
     z, state = z0, opt.init(z0)
     history = []
-    show = sys.stderr.isatty() if progress is None else progress
+    show = devices.shows_progress(progress)
     for i in range(steps):
         value, grad = value_and_grad(z)
         history.append(float(value))

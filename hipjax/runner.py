@@ -703,7 +703,7 @@ def step_change(inputs: ModelInputs, cfg: StepConfig, res: Results, rows, *, pro
 def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
     """(results, the plan they ran at) for rows planned by the compressions
     their pads and tissues reach (see FIRST_REACH)."""
-    show = sys.stderr.isatty() if progress is None else bool(progress)
+    show = _devices.shows_progress(progress)
     n = inputs.effective_mass_kg.shape[0]
     pad = None if protector is None else np.where(
         protector.present, FIRST_REACH * np.asarray(_protector.crush_depth_m(protector), float),
