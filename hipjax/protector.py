@@ -215,10 +215,23 @@ def stiffest_N_per_m(pp, reach_m=None):
     covers a pad that bottoms out): the maximum over 257 compressions, with
     10 % added for the grid (the law is smooth, its tangent varies by far less
     between neighbouring points)."""
-    pp = ProtectorInputs(*(np.asarray(x) for x in pp))
-    top = CAP * np.asarray(crush_depth_m(pp), float)
+    pp = ProtectorInputs(*(np.asarray(x, float) for x in pp))
+    top = CAP * crush_depth_m(pp)
     if reach_m is not None:
         top = np.minimum(np.asarray(reach_m, float), top)
-    d = np.linspace(0.0, 1.0, 257)[:, None] * top[None, :]
-    _, tangent = elastic(jnp.asarray(d), jax.tree.map(lambda x: x[None, :], pp))
-    return 1.1 * np.max(np.asarray(tangent), axis=0)
+    n = top.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    # One compiled, fused pass (the 257 x n grid is never formed in memory),
+    # over rows padded to a power of two so that few sizes are compiled.
+    size = max(256, 1 << max(n - 1, 0).bit_length())
+    rows = ProtectorInputs(*(np.pad(x, (0, size - n), mode="edge") for x in pp))
+    peak = _largest_tangent(np.pad(top, (0, size - n), mode="edge"), rows)
+    return 1.1 * np.asarray(peak)[:n]
+
+
+@jax.jit
+def _largest_tangent(top, pp):
+    d = jnp.linspace(0.0, 1.0, 257, dtype=top.dtype)[:, None] * top[None, :]
+    _, tangent = elastic(d, jax.tree.map(lambda x: x[None, :], pp))
+    return jnp.max(tangent, axis=0)

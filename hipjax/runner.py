@@ -726,10 +726,10 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
         sub = ModelInputs(*(x[rows] for x in inputs))
         sub_pads = None if protector is None else \
             _protector.ProtectorInputs(*(x[rows] for x in protector))
-        part = run_plan(plan(sub, cfg, protector=sub_pads, t_end=t_end, **reaches(rows)),
-                        sub, sub_pads)
+        part_plan = plan(sub, cfg, protector=sub_pads, t_end=t_end, **reaches(rows))
+        part = run_plan(part_plan, sub, sub_pads)
         res = part if res is None else jax.tree.map(_put(rows), res, part)
-        old, _ = step_levels(sub, cfg.dt, sub_pads, law=cfg.spring_law, **reaches(rows))
+        old = part_plan.level  # step_levels at the same reaches
         if pad is not None:
             pad[rows] = np.maximum(pad[rows], REACH_MARGIN * part.max_protector_compression_m)
         if flesh is not None:
