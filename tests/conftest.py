@@ -29,16 +29,17 @@ def subject():
             "tissue_damping_N_s_per_m": 700.0}
 
 
-# The files with the longest tests run first, longest first (each file's test
-# time summed from `pytest --durations` on a clean clone, on the project's
-# 2-core machine, 2026-12-21), so that pytest-xdist's loadfile scheduling
-# does not leave one long file running alone at the end. pyproject's addopts
-# pass --no-loadscope-reorder: without it xdist orders the files by their
-# number of tests instead (the notebooks' 6 tests, 115 s, then came last).
-# The order of tests within a file is unchanged.
-LONG_FIRST = ("test_cli.py", "test_notebooks.py", "test_integrator.py", "test_studies.py",
-              "test_fitting.py", "test_laws.py", "test_bayes.py", "test_protector.py",
-              "test_api.py", "test_reproduce.py", "test_accuracy_wide.py", "test_risk.py")
+# pytest-xdist (loadfile) sends whole files to the two workers, by default in
+# order of their number of tests, most first (--loadscope-reorder); this hook
+# orders the collection, which decides among files with equal counts. Sending
+# the longest files first instead (--no-loadscope-reorder, the files in order
+# of their measured time) was slower from a clean clone on 2026-12-21: 9 min
+# 22 s of pytest and 17.7 CPU-minutes against 6 min 49 s and 12.5, one run
+# each (not explained; perhaps the many short files that go first by default
+# fill the compilation cache that the long ones then read). The order of tests
+# within a file is unchanged.
+LONG_FIRST = ("test_cli.py", "test_notebooks.py", "test_integrator.py", "test_reproduce.py",
+              "test_fitting.py", "test_bayes.py", "test_protector.py")
 
 
 def pytest_collection_modifyitems(items):
