@@ -84,7 +84,8 @@ def small_size(n):
     return power * 3 // 4 if n <= power * 3 // 4 else power
 
 
-def _pad(inputs, size):
+def pad(inputs, size):
+    """inputs (a tree of arrays, one row per subject) with `size` rows."""
     n = _length(inputs)
     if n == size:
         return inputs
@@ -129,7 +130,7 @@ def _local(fn, inputs, chunk_size, devices, show):
         # compilation serves every batch up to that size, for at most 1.5x
         # the rows from 4 subjects on.
         size = min(small_size(n), chunk_size)
-        out = fn(jax.device_put(_pad(inputs, size), devices[0]))
+        out = fn(jax.device_put(pad(inputs, size), devices[0]))
         return jax.tree.map(lambda x: np.asarray(x)[:n], out)
     # As few calls as chunk_size allows, balanced: 10,000 subjects on 2 devices
     # at chunk 4,096 run as 2 calls of 2 x 2,560, not 2 x 4,096 (64 % padding).
@@ -164,7 +165,7 @@ def _local(fn, inputs, chunk_size, devices, show):
 
     for start in range(0, n, per_call):
         stop = min(start + per_call, n)
-        chunk = _pad(_rows(inputs, start, stop), per_call)
+        chunk = pad(_rows(inputs, start, stop), per_call)
         pending.append((start, stop, fn(jax.device_put(chunk, sharding))))
         if len(pending) > 1:  # keep one call queued behind the running one
             collect()

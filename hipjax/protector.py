@@ -42,6 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hipjax import devices as _devices
+
 CAP = 0.9  # the law continues linearly past CAP of the crush depth (flagged)
 
 # name -> (lowest, highest, lowest exclusive): the validated range of each field
@@ -223,10 +225,8 @@ def stiffest_N_per_m(pp, reach_m=None):
     if n == 0:
         return np.zeros(0)
     # One compiled, fused pass (the 257 x n grid is never formed in memory),
-    # over rows padded to a power of two so that few sizes are compiled.
-    size = max(256, 1 << max(n - 1, 0).bit_length())
-    rows = ProtectorInputs(*(np.pad(x, (0, size - n), mode="edge") for x in pp))
-    peak = _largest_tangent(np.pad(top, (0, size - n), mode="edge"), rows)
+    # over rows padded as the kernels' batches are, so that few sizes compile.
+    peak = _largest_tangent(*_devices.pad((top, pp), max(256, _devices.small_size(n))))
     return 1.1 * np.asarray(peak)[:n]
 
 
