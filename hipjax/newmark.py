@@ -30,6 +30,10 @@ from hipjax.floor import damping_N_s_per_m as floor_damping_N_s_per_m
 from hipjax.tissue import contact_force, spring, spring_constants
 
 SCHEMES = options.values(options.Scheme)
+# Newton iterations per step where cfg.newton_iterations is None (the laws
+# without a closed form): at two the peaks match six iterations to 9e-16 on
+# 3,000 subjects spread past the input range (tests/test_integrator.py).
+NEWTON_ITERATIONS = 2
 
 
 def _advance(x, v, a, a1, dt):
@@ -146,7 +150,7 @@ def _segments(sc):
                      jnp.where(first, sc.k2, sc.k3), jnp.where(first, sc.k3, sc.k2))
 
 
-def _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg):
+def _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg, with_slope=False):
     """The root of R(q) = q - known + alpha F(q) for the exact nested spring
     under Kelvin-Voigt contact, without iterating.
 
@@ -172,8 +176,12 @@ def _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg):
         + jnp.where(on_hi, seg.k_hi * h2, zero)
     at_zero = k * d0 + c * r0 + jnp.where(on_lo, seg.k_lo * (d0 - seg.d_lo), zero) \
         + jnp.where(on_hi, seg.k_hi * (d0 - seg.d_hi), zero)
+    # with_slope: also dF/dq at the root (its dt^2/4 k + dt/2 c, 0 where the
+    # tissue carries nothing), for hipjax.stack's reduced Newton.
     q = (known - alpha * at_zero) / (1.0 + alpha * slope)
     touching = (q < known) & (d0 + h2 * q > 0)
+    if with_slope:
+        return jnp.where(touching, q, known), jnp.where(touching, slope, zero)
     return jnp.where(touching, q, known)
 
 
@@ -190,7 +198,7 @@ def _solve_q_at(cfg, dt, q0, d0, r0, known, p, sc, alpha, seg):
     if closed_form(cfg):
         return _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg)
     q = q0
-    for _ in range(cfg.newton_iterations):
+    for _ in range(cfg.newton_iterations or NEWTON_ITERATIONS):
         r, slope = _residual(cfg, q, d0, r0, known, p, sc, alpha)
         q = q - r / slope
     return q
@@ -223,11 +231,11 @@ def _partitioned(state, p, cfg, sc, hc=None):
     m_f, c_f, k_f, floor_diag = _floor_terms(p, cfg)
     a_h1, a_f1 = state[4], state[5]
     # The human first, against the floor held at its old position and velocity.
-    for _ in range(cfg.newton_iterations):
+    for _ in range(cfg.newton_iterations or NEWTON_ITERATIONS):
         f, s = _contact_lagged(state, a_h1, p, cfg, sc)
         a_h1 = a_h1 - (m_h * a_h1 + f - m_h * g) / (m_h + s)
     # Then the floor, loaded by the tissue with the human at its new state.
-    for _ in range(cfg.newton_iterations):
+    for _ in range(cfg.newton_iterations or NEWTON_ITERATIONS):
         f, s, xf1, vf1 = _contact(state, a_h1, a_f1, p, cfg, sc)
         r_f = m_f * a_f1 + c_f * vf1 + k_f * xf1 - f
         a_f1 = a_f1 - r_f / (floor_diag + s)

@@ -193,6 +193,27 @@ def elastic(d, pp, pc=None):
     return f_t * soft + tangent * (d - dc), tangent
 
 
+@jax.jit
+def compression_at(force_N, pp):
+    """The compression d >= 0 at which the pad's elastic law carries
+    force_N, F_e(d) = force_N (the law increases with d): bisection to the
+    last bit below CAP D, the law's linear continuation past it."""
+    pc = constants(pp)
+    at_cap, tangent = elastic(pc.cap_depth, pp, pc)
+    force_N = jnp.maximum(force_N, 0.0)
+
+    def halve(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        over = elastic(mid, pp, pc)[0] > force_N
+        return jnp.where(over, lo, mid), jnp.where(over, mid, hi)
+
+    lo, hi = jax.lax.fori_loop(0, 60, halve, (jnp.zeros_like(force_N),
+                                              jnp.broadcast_to(pc.cap_depth, force_N.shape)))
+    return jnp.where(force_N > at_cap, pc.cap_depth + (force_N - at_cap) / tangent,
+                     0.5 * (lo + hi))
+
+
 def contact_force(d, d_dot, pp, pc=None):
     """One-sided contact of the pad on the floor: (F, dF/dd, dF/dd')."""
     pc = constants(pp) if pc is None else pc

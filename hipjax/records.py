@@ -43,7 +43,10 @@ class _StepFields(NamedTuple):
     dt: float
     n_steps: int
     scheme: str = options.SCHEME
-    newton_iterations: int = 2
+    # Newton iterations per step; None: each step's own default
+    # (hipjax.newmark.NEWTON_ITERATIONS, hipjax.stack.ITERATIONS and
+    # REDUCED_ITERATIONS).
+    newton_iterations: int | None = None
     width_m: float | None = options.WIDTH_M
     trajectory: bool = False
     spring_law: str = options.SPRING_LAW
@@ -96,6 +99,8 @@ class StepConfig(_StepFields):
         if cfg.width_m is not None and not cfg.width_m > 0:
             raise ValueError(f"width_m {cfg.width_m!r} must be > 0 m, or None (exact spring)")
         for name in ("newton_iterations", "unroll"):
+            if name == "newton_iterations" and fixed[name] is None:
+                continue
             if int(fixed[name]) != fixed[name] or fixed[name] < 1:
                 raise ValueError(f"{name} {fixed[name]!r} must be a whole number >= 1")
         return super().__new__(cls, **fixed)

@@ -33,7 +33,6 @@ from hipjax import protector as _protector
 from hipjax.records import ModelInputs, Results, StepConfig
 
 DEFAULT_DT_S = 5e-5
-DEFAULT_NEWTON_ITERATIONS = 2
 DEFAULT_WIDTH_M = options.WIDTH_M
 END_TIME_SAFETY = 1.25
 STEP_BUCKET = 256  # n_steps is rounded up to a multiple of this: fewer recompiles
@@ -117,7 +116,7 @@ def config(inputs, *, dt=None, t_end=None, scheme=options.SCHEME, newton_iterati
     t_end = end_time_s(inputs, protector, spring_law) if t_end is None else float(t_end)
     return StepConfig(
         dt=dt, n_steps=_n_steps(t_end, dt), scheme=scheme,
-        newton_iterations=newton_iterations or DEFAULT_NEWTON_ITERATIONS,
+        newton_iterations=newton_iterations,
         width_m=None if spring == options.Spring.EXACT else float(width_m),
         trajectory=trajectory,
         spring_law=spring_law, contact=contact,
@@ -654,14 +653,27 @@ def simulate_batch(inputs: ModelInputs, cfg: StepConfig, *, protector=None, grad
 
 # A pad's law stiffens without bound near its crush depth, and a tissue that
 # bottoms out near its thickness; planning every row for the stiffest tangent
-# either law can reach costs up to 16x the steps. simulate_batch plans for
-# the pad's tangent up to FIRST_REACH of its crush depth and the tissue's up
-# to its bottoming onset, and reruns, at the step their reached compressions
-# (plus REACH_MARGIN) need, the rows whose reached compressions ask for a
-# finer step; until none does. Every row's step then resolves the modes of
-# its pad and tissue up to 1.25 times the compressions it reached.
+# either law can reach costs up to 16x the steps. simulate_batch first runs
+# the rows with a pad without it, at 2**PREPASS_COARSER times the step (a
+# tenth of the cost of one padded pass): the pad is planned for its tangent
+# up to REACH_MARGIN times the compression at which its law carries that
+# unpadded peak (at least FIRST_REACH of its crush depth), a tissue that
+# bottoms out up to REACH_MARGIN times the compression it reached (at least
+# its bottoming onset; rows without a pad start from the onset). Then it
+# reruns, at the step their reached compressions (plus REACH_MARGIN) need,
+# the rows whose reached compressions ask for a finer step; until none does.
+# Every row's step then resolves the modes of its pad and tissue up to
+# REACH_MARGIN times the compressions it reached (a compression a resolved
+# step gets right to 1e-5; at margins of 1.02, 1.1 and 1.25 the worst of
+# benchmarks/protector_accuracy.py's rows against SciPy was the same,
+# 2.6e-5 and 2.8e-4, and the mean step count 2.2, 2.4 and 2.9 times the
+# default's; at 1.05 one row of tests/test_protector.py's went from 5.9e-6 to
+# 2.4e-5, at 1.1 none moved). The first guess only decides how often a row runs: on a
+# standing-fall cohort under a catalogue pad no row ran twice, against 980
+# of 2,000 from FIRST_REACH alone.
 FIRST_REACH = 0.5
-REACH_MARGIN = 1.25
+REACH_MARGIN = 1.1
+PREPASS_COARSER = 2
 
 
 def pad_reach_m(res: Results, protector):
@@ -705,13 +717,23 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
     their pads and tissues reach (see FIRST_REACH)."""
     show = _devices.shows_progress(progress)
     n = inputs.effective_mass_kg.shape[0]
-    pad = None if protector is None else np.where(
-        protector.present, FIRST_REACH * np.asarray(_protector.crush_depth_m(protector), float),
-        0.0)
-    flesh = None
+    pad, flesh = None, None
     if tissue.bottoms_out(cfg.spring_law):
         flesh = np.asarray(inputs.densification_onset, float) * np.asarray(inputs.thickness_m,
                                                                            float)
+    if protector is not None:
+        pad = np.where(protector.present,
+                       FIRST_REACH * np.asarray(_protector.crush_depth_m(protector), float), 0.0)
+        # the guess from the rows with a pad, run without it (fmax passes
+        # over a NaN in it)
+        padded = np.flatnonzero(protector.present)
+        first = _prepass(ModelInputs(*(x[padded] for x in inputs)), cfg, t_end, run_plan)
+        guess = _protector.compression_at(
+            first.peak_force_N, _protector.ProtectorInputs(*(x[padded] for x in protector)))
+        pad[padded] = np.fmax(pad[padded], REACH_MARGIN * np.asarray(guess, float))
+        if flesh is not None:
+            flesh[padded] = np.fmax(flesh[padded],
+                                    REACH_MARGIN * np.asarray(first.max_compression_m, float))
 
     def reaches(rows):
         return dict(reach_m=None if pad is None else pad[rows],
@@ -737,6 +759,18 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
         new, _ = step_levels(sub, cfg.dt, sub_pads, law=cfg.spring_law, **reaches(rows))
         rows = rows[new > old]
     return res, plan(inputs, cfg, protector=protector, t_end=t_end, **reaches(np.arange(n)))
+
+
+def _prepass(inputs, cfg, t_end, run_plan):
+    """Every row without its pad at 2**PREPASS_COARSER times cfg's step (its
+    light floors as much coarser than they need): for a first guess of the
+    compressions, not for results."""
+    coarse = cfg._replace(dt=cfg.dt * 2**PREPASS_COARSER,
+                          n_steps=max(cfg.n_steps // 2**PREPASS_COARSER, loop.EXIT_BLOCK),
+                          trajectory=False)
+    if t_end is None:
+        t_end = cfg.n_steps * cfg.dt
+    return run_plan(plan(inputs, coarse, relax=PREPASS_COARSER, t_end=t_end), inputs, None)
 
 
 def _put(rows):

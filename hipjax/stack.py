@@ -24,6 +24,10 @@ rigid floor). So the step is Newton on two unknowns,
 
 with a closed-form 2x2 solve, and an implicit derivative (the derivative of
 the solution, not of the iterations), as the two-mass step's scalar Newton.
+Where the tissue's force is piecewise linear in q_t (the exact nested spring
+under Kelvin-Voigt contact, hipjax.newmark.closed_form), R_t = 0 is solved in
+closed form inside a scalar Newton on R_p (_solve_reduced): one iteration
+where two were needed on the 2x2 system.
 """
 
 import functools
@@ -35,7 +39,7 @@ import jax.numpy as jnp
 from hipjax import loop
 from hipjax import protector as _protector
 from hipjax.floor import damping_N_s_per_m as floor_damping_N_s_per_m
-from hipjax.newmark import _advance
+from hipjax.newmark import _advance, _segments, _solve_linear, closed_form
 from hipjax.tissue import contact_force, spring, spring_constants
 
 class State(NamedTuple):
@@ -63,9 +67,10 @@ class _Hoisted(NamedTuple):
     # alpha_t alpha_p - 1 / m_p^2, formed without the cancellation
     det: jax.Array
     inv_det: jax.Array
+    seg: object           # the tissue spring's corners where it has a closed form, else None
 
 
-def _hoist(p, pp, cfg):
+def _hoist(p, pp, cfg, sc):
     m_f, k_f = p.floor_mass_kg, p.floor_stiffness_N_per_m
     c_f = floor_damping_N_s_per_m(k_f, m_f, p.floor_damping_ratio)
     zero = jnp.zeros_like(c_f)
@@ -75,7 +80,7 @@ def _hoist(p, pp, cfg):
     det = inv_m * (inv_pad + inv_floor) + inv_pad * inv_floor
     return _Hoisted(jnp.where(p.rigid, zero, c_f), jnp.where(p.rigid, zero, k_f),
                     inv_m, inv_pad, inv_floor, inv_m + inv_pad, inv_pad + inv_floor,
-                    det, 1.0 / det)
+                    det, 1.0 / det, _segments(sc) if closed_form(cfg) else None)
 
 
 class _Known(NamedTuple):
@@ -112,9 +117,9 @@ def _newton_update(r, slopes, hc):
 
 
 def _solve(cfg, q0, k, p, pc, sc, hc):
-    """cfg.newton_iterations Newton steps on (R_t, R_p) = 0 from q0 (at the
-    default two, the peaks match eight iterations to 3e-14 relative on the
-    accuracy study's random pads)."""
+    """(q_t, q_p) solving (R_t, R_p) = 0: Newton from q0, on the pad's
+    equation alone where the tissue has a closed form (_solve_reduced), else
+    on both (cfg.newton_iterations, default ITERATIONS)."""
     static, dt = loop.split_timed(cfg)
     return _solve_at(static, dt, q0, k, p, pc, sc, hc)
 
@@ -122,12 +127,52 @@ def _solve(cfg, q0, k, p, pc, sc, hc):
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _solve_at(cfg, dt, q0, k, p, pc, sc, hc):
     cfg = loop.joined_timed(cfg, dt)
+    if hc.seg is not None:
+        return _solve_reduced(cfg, q0, k, p, pc, sc, hc)
     q = q0
-    for _ in range(cfg.newton_iterations):
+    for _ in range(cfg.newton_iterations or ITERATIONS):
         r, slopes = _residual(cfg, q, k, p, pc, sc, hc)
         dq = _newton_update(r, slopes, hc)
         q = (q[0] - dq[0], q[1] - dq[1])
     return q
+
+
+# Newton iterations per step where cfg.newton_iterations is None: on the 2x2
+# system, two (the peaks match eight iterations to 3e-14 relative on the
+# accuracy study's random pads; one misses by up to 5e-6); on the pad's
+# equation alone with the tissue in closed form, one (it matches eight to
+# 1e-9 relative on 200 random subjects and pads, 5e-12 on a standing-fall
+# cohort under the catalogue pads; the discretisation's error is 1e-5).
+ITERATIONS = 2
+REDUCED_ITERATIONS = 1
+
+
+def _solve_reduced(cfg, q0, k, p, pc, sc, hc):
+    """Newton on the pad's equation alone, the tissue's solved in closed form
+    inside it (newmark._solve_linear: the exact nested spring under
+    Kelvin-Voigt contact is piecewise linear in q_t).
+
+    For a pad force F_p, R_t = 0 gives q_t(F_p) without iterating, with
+    dq_t/dF_p = 1 / (m_p (1 + alpha_t s_t)); R_p is then a function of q_p
+    alone, of derivative
+        dR_p/dq_p = 1 + alpha_p s_p - s_t s_p / (m_p^2 (1 + alpha_t s_t)),
+    the Schur complement of the 2x2 Jacobian. Each iteration moves q_t with
+    q_p along the tissue's solution, as the 2x2 Newton step does, so the
+    linearised forces of Stack.step hold at the last iterate as before."""
+    h, h2 = 0.5 * cfg.dt, 0.25 * cfg.dt * cfg.dt
+    q_p = q0[1]
+    for _ in range(cfg.newton_iterations or REDUCED_ITERATIONS):
+        f_p, kp, cp = _protector.contact_force(k.d_p + h2 * q_p, k.r_p + h * q_p, None, pc)
+        s_p = kp * h2 + cp * h
+        q_t, s_t = _solve_linear(cfg, k.d_t, k.r_t, hc.inv_pad * f_p, p, sc, hc.alpha_t,
+                                 hc.seg, with_slope=True)
+        f_t = (hc.inv_pad * f_p - q_t) / hc.alpha_t
+        r_p = q_p - k.known_p - hc.inv_pad * f_t + hc.alpha_p * f_p
+        j_t = 1.0 + hc.alpha_t * s_t
+        step = r_p / ((1.0 + hc.alpha_p * s_p) * j_t - hc.inv_pad * hc.inv_pad * s_p * s_t)
+        q_p = q_p - j_t * step
+        q_t = q_t - hc.inv_pad * s_p * step
+    return q_t, q_p
 
 
 @_solve_at.defjvp
@@ -156,7 +201,8 @@ def initial_state(p, pp):
 
 class Stack:
     """The layered stack as a step of hipjax.loop, with the two-mass step's
-    fast paths: the reduced Newton with its implicit derivative, constants
+    fast paths: the reduced Newton (and the tissue's closed form inside it)
+    with its implicit derivative, constants
     hoisted out of the loop, no floor arrays on a rigid-floor group, and the
     early exit (the body moving up and away, the pad and the floor below
     loop.UNLOADED of their largest compressions)."""
@@ -164,7 +210,7 @@ class Stack:
     def __init__(self, p, pp, cfg):
         self.p, self.pp, self.cfg = p, pp, cfg
         self.sc = spring_constants(p, cfg.width_m, cfg.spring_law)
-        self.hc = _hoist(p, pp, cfg)
+        self.hc = _hoist(p, pp, cfg, self.sc)
         self.pc = _protector.constants(pp)
 
     def init(self):

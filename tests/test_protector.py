@@ -84,18 +84,23 @@ def test_the_stack_s_fast_paths_change_no_result():
     assert (planned.time_step_s < cfg.dt).any() and (planned.time_step_s == cfg.dt).any()
 
 
-def test_newton_iterations_of_the_stack_have_converged():
-    # Two Newton iterations per step (the default) against eight: the
-    # iterations' error is below 1e-12 relative (measured 3e-14), far below
-    # the discretisation's (1e-5 against SciPy); one iteration misses by up
-    # to 5e-6, so the test can tell.
-    p = random_batch(100, seed=21)
-    pads = _pads(100, 21, 0.005, 0.03)
-    cfg = runner.config(p, spring="exact", protector=pads)
+@pytest.mark.parametrize("spring, seed, thick, rtol", [("exact", 3, 0.006, 1e-11),
+                                                       ("smooth", 21, 0.03, 1e-12)])
+def test_newton_iterations_of_the_stack_have_converged(spring, seed, thick, rtol):
+    # The default iterations against eight, at the finest planned step. The
+    # exact spring takes the reduced Newton (one iteration on the pad's
+    # equation, the tissue in closed form): measured 7e-13 relative on these
+    # 5-6 mm pads (the worst of four draws), 1e-14 on 5-30 mm ones. The
+    # smooth spring takes two on the 2x2 system: measured 9e-15 on these
+    # (one misses by 1.3e-8). Both far below the discretisation's error
+    # (1e-5 against SciPy).
+    p = random_batch(100, seed=seed)
+    pads = _pads(100, seed, 0.005, thick)
+    cfg = runner.config(p, spring=spring, protector=pads)
     fine = runner.at_level(cfg, runner.plan(p, cfg, protector=pads).level.max())
-    two, eight = (runner.kernel(p, fine._replace(layered=True, newton_iterations=k),
-                               pads).peak_force_N for k in (2, 8))
-    np.testing.assert_allclose(two, eight, rtol=1e-12)
+    default, eight = (runner.kernel(p, fine._replace(layered=True, newton_iterations=k),
+                                   pads).peak_force_N for k in (None, 8))
+    np.testing.assert_allclose(default, eight, rtol=rtol)
 
 
 def test_rows_without_a_pad_are_untouched_by_the_protector_argument():
@@ -119,10 +124,10 @@ def test_protected_peaks_match_the_scipy_reference(seed, thin, thick):
     # Rigid, catalogue and custom floors (random_batch) under random pads, the
     # second case all 5-6 mm thin. Reference: the equations written out again
     # (hipjax/reference.py), LSODA at rtol 1e-10 over the same window.
-    # hipjax promises 1e-3. Measured max 1.3e-6 (rows planned at the step their
-    # reached compression needs: runner.FIRST_REACH, REACH_MARGIN; with every row
-    # at the step of its stiffest possible tangent it was 7e-9); 1e-5 leaves a
-    # margin of about 8 and still fails on any modelling error.
+    # hipjax promises 1e-3. Measured max 5.9e-6 (rows planned at the step their
+    # reached compression needs: runner.FIRST_REACH, REACH_MARGIN; 2.4e-5 with a
+    # margin of 1.05 instead of 1.1; with every row at the step of its stiffest
+    # possible tangent it was 7e-9); 1e-5 still fails on any modelling error.
     p = random_batch(N, seed=seed)
     pads = _pads(N, seed, thin, thick)
     cfg = runner.config(p, spring="exact", protector=pads)
