@@ -127,36 +127,54 @@ def _residual(cfg, q, d0, r0, known, p, sc, alpha):
 
 def closed_form(cfg):
     """Whether the step's equation has the closed-form solution of
-    _solve_linear: the exact nested spring under Kelvin-Voigt contact, whose
-    force is piecewise linear in q."""
-    return (cfg.width_m is None and cfg.spring_law == options.SpringLaw.NESTED
+    _solve_linear: the exact nested spring, or the series law's (a nested
+    spring with a third corner, hipjax.tissue._series_constants), under
+    Kelvin-Voigt contact, whose force is piecewise linear in q."""
+    return (cfg.width_m is None
+            and cfg.spring_law in (options.SpringLaw.NESTED, options.SpringLaw.SERIES)
             and cfg.contact == options.Contact.KELVIN_VOIGT)
 
 
 class _Segments(NamedTuple):
-    """The exact nested spring's corners in order: the compression and the
-    added stiffness of the first and the second corner (d1 <= d2 for the
-    paper's thresholds; either order is allowed)."""
+    """The exact spring's corners in order: the compression and the added
+    stiffness of the first and the second corner (d1 <= d2 for the paper's
+    thresholds; either order is allowed), and under the series law the
+    third (the tissue's thickness reached; d_top, k_top; else None)."""
 
     d_lo: jax.Array
     d_hi: jax.Array
     k_lo: jax.Array
     k_hi: jax.Array
+    d_top: jax.Array | None = None
+    k_top: jax.Array | None = None
 
 
 def _segments(sc):
     first = sc.d1 <= sc.d2
-    return _Segments(jnp.where(first, sc.d1, sc.d2), jnp.where(first, sc.d2, sc.d1),
-                     jnp.where(first, sc.k2, sc.k3), jnp.where(first, sc.k3, sc.k2))
+    seg = _Segments(jnp.where(first, sc.d1, sc.d2), jnp.where(first, sc.d2, sc.d1),
+                    jnp.where(first, sc.k2, sc.k3), jnp.where(first, sc.k3, sc.k2))
+    if sc.x3 is None:
+        return seg
+    # the third corner put in order among the first two (a sum of ramps
+    # does not depend on the order of its terms)
+    x, k = sc.x3, sc.k4
+    top = x >= seg.d_hi
+    mid = x >= seg.d_lo
+    return _Segments(jnp.where(mid, seg.d_lo, x),
+                     jnp.where(top, seg.d_hi, jnp.where(mid, x, seg.d_lo)),
+                     jnp.where(mid, seg.k_lo, k),
+                     jnp.where(top, seg.k_hi, jnp.where(mid, k, seg.k_lo)),
+                     jnp.where(top, x, seg.d_hi), jnp.where(top, k, seg.k_hi))
 
 
 def _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg, with_slope=False):
     """The root of R(q) = q - known + alpha F(q) for the exact nested spring
-    under Kelvin-Voigt contact, without iterating.
+    (or the series law's) under Kelvin-Voigt contact, without iterating.
 
-    In contact F = k d + k_lo ramp(d - d_lo) + k_hi ramp(d - d_hi) + c d' is
-    linear in q between the corners (d = d0 + dt^2/4 q, d' = r0 + dt/2 q), and
-    R increases with q. The signs of R at the two corners (where the spring's
+    In contact F = k d + k_lo ramp(d - d_lo) + k_hi ramp(d - d_hi) + c d' (plus
+    k_top ramp(d - d_top) under the series law) is linear in q between the
+    corners (d = d0 + dt^2/4 q, d' = r0 + dt/2 q), and R increases with q.
+    The signs of R at the corners (where the spring's
     force is known in closed form) say which piece holds the root; its linear
     equation gives q. That q is the solution if it is in contact (d > 0 and a
     positive force, i.e. q < known); otherwise the tissue carries nothing and
@@ -176,6 +194,13 @@ def _solve_linear(cfg, d0, r0, known, p, sc, alpha, seg, with_slope=False):
         + jnp.where(on_hi, seg.k_hi * h2, zero)
     at_zero = k * d0 + c * r0 + jnp.where(on_lo, seg.k_lo * (d0 - seg.d_lo), zero) \
         + jnp.where(on_hi, seg.k_hi * (d0 - seg.d_hi), zero)
+    if seg.d_top is not None:
+        q_top = (seg.d_top - d0) * (1.0 / h2)
+        on_top = q_top - known + alpha * (k * seg.d_top + seg.k_lo * (seg.d_top - seg.d_lo)
+                                          + seg.k_hi * (seg.d_top - seg.d_hi)
+                                          + c * (r0 + h * q_top)) < 0
+        slope = slope + jnp.where(on_top, seg.k_top * h2, zero)
+        at_zero = at_zero + jnp.where(on_top, seg.k_top * (d0 - seg.d_top), zero)
     # with_slope: also dF/dq at the root (its dt^2/4 k + dt/2 c, 0 where the
     # tissue carries nothing), for hipjax.stack's reduced Newton.
     q = (known - alpha * at_zero) / (1.0 + alpha * slope)

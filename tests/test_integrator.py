@@ -6,7 +6,7 @@ import pytest
 
 import helpers
 from helpers import floor_tuple, inputs
-from hipjax import runner, reference
+from hipjax import runner, reference, tissue
 from hipjax.synthetic import cases as random_subjects
 from hipjax.newmark import simulate
 from hipjax.records import StepConfig
@@ -186,22 +186,30 @@ def _assert_planned_equals_plain(p, spring, law):
         np.testing.assert_array_equal(early[field], values, err_msg=field)
 
 
-def test_closed_form_step_is_the_converged_newton_step(monkeypatch):
-    # The exact nested spring under Kelvin-Voigt contact is solved per step in
-    # closed form (newmark._solve_linear). Against Newton run to convergence
-    # (eight iterations) on the same equations, on the subjects of 3,000
-    # spread past the input range whose floor mode the step resolves (every
-    # floor, stiffening into the third stage): equal to rounding accumulated
-    # over the steps, 1e-11 relative (measured 4e-15). (Where the mode is not
+@pytest.mark.parametrize("law", ["nested", "series"])
+def test_closed_form_step_is_the_converged_newton_step(monkeypatch, law):
+    # The exact nested spring (and the series law's, with a third corner where
+    # the tissue reaches its thickness) under Kelvin-Voigt contact is solved
+    # per step in closed form (newmark._solve_linear). Against Newton run to
+    # convergence (eight iterations) on the same equations, on the subjects of
+    # 3,000 spread past the input range whose floor mode the step resolves
+    # (every floor, stiffening into the third stage): equal to rounding
+    # accumulated over the steps, 1e-11 relative (measured 4e-15, series 6e-15;
+    # without the series law's third corner 3e-5). (Where the mode is not
     # resolved, eight Newton iterations can land on the far side of the
     # contact's force jump and ring: two such rows here; the planner runs them
     # finer, where both agree.)
     from hipjax import newmark
 
     p = helpers.random_batch(3000, seed=9)
-    level, _ = runner.step_levels(p, runner.DEFAULT_DT_S)
+    if law == "series":
+        # skeletons of 50-500 kN/m (the calibrated 151), so that most run at
+        # the default step and a third reach the tissue's thickness
+        p = p._replace(skeletal_stiffness_N_per_m=np.random.default_rng(9).uniform(5e4, 5e5,
+                                                                                  3000))
+    level, _ = runner.step_levels(p, runner.DEFAULT_DT_S, law=law)
     p = jax.tree.map(lambda x: np.asarray(x)[level == 0], p)
-    cfg = runner.config(p, spring="exact")._replace(early_exit=False)
+    cfg = runner.config(p, spring="exact", spring_law=law)._replace(early_exit=False)
     assert newmark.closed_form(cfg)
     closed = runner.kernel(p, cfg)
     monkeypatch.setattr(newmark, "closed_form", lambda cfg: False)
@@ -210,3 +218,6 @@ def test_closed_form_step_is_the_converged_newton_step(monkeypatch):
         np.testing.assert_allclose(getattr(closed, field), getattr(newton, field), rtol=1e-11,
                                    err_msg=field)
     assert np.mean(np.asarray(closed.max_compression_m) > 0.373 * np.asarray(p.thickness_m)) > 0.5
+    if law == "series":
+        x3 = np.asarray(tissue.spring_constants(p, None, law).x3)
+        assert np.mean(np.asarray(closed.max_compression_m) > x3) > 0.2  # measured 0.34

@@ -84,19 +84,24 @@ def test_the_stack_s_fast_paths_change_no_result():
     assert (planned.time_step_s < cfg.dt).any() and (planned.time_step_s == cfg.dt).any()
 
 
-@pytest.mark.parametrize("spring, seed, thick, rtol", [("exact", 3, 0.006, 1e-11),
-                                                       ("smooth", 21, 0.03, 1e-12)])
-def test_newton_iterations_of_the_stack_have_converged(spring, seed, thick, rtol):
+@pytest.mark.parametrize("spring, law, seed, thick, rtol", [
+    ("exact", "nested", 3, 0.006, 1e-11), ("exact", "series", 3, 0.006, 1e-11),
+    ("smooth", "nested", 21, 0.03, 1e-12)])
+def test_newton_iterations_of_the_stack_have_converged(spring, law, seed, thick, rtol):
     # The default iterations against eight, at the finest planned step. The
     # exact spring takes the reduced Newton (one iteration on the pad's
     # equation, the tissue in closed form): measured 7e-13 relative on these
-    # 5-6 mm pads (the worst of four draws), 1e-14 on 5-30 mm ones. The
+    # 5-6 mm pads (the worst of four draws; the series law's, with skeletons
+    # of 50-500 kN/m, 6.7e-13), 1e-14 on 5-30 mm ones. The
     # smooth spring takes two on the 2x2 system: measured 9e-15 on these
     # (one misses by 1.3e-8). Both far below the discretisation's error
     # (1e-5 against SciPy).
     p = random_batch(100, seed=seed)
+    if law == "series":
+        p = p._replace(skeletal_stiffness_N_per_m=np.random.default_rng(seed).uniform(
+            5e4, 5e5, 100))
     pads = _pads(100, seed, 0.005, thick)
-    cfg = runner.config(p, spring=spring, protector=pads)
+    cfg = runner.config(p, spring=spring, protector=pads, spring_law=law)
     fine = runner.at_level(cfg, runner.plan(p, cfg, protector=pads).level.max())
     default, eight = (runner.kernel(p, fine._replace(layered=True, newton_iterations=k),
                                    pads).peak_force_N for k in (None, 8))
