@@ -23,7 +23,7 @@ from hipjax import population
 
 ROWS = [("none", "nested"), ("Safehip Soft", "nested"), ("Safehip Classic", "nested"),
         ("Hipsaver", "nested"), ("none", "bottoming"), ("none", "power"),
-        ("Safehip Soft", "bottoming")]
+        ("Safehip Soft", "bottoming"), ("none", "series"), ("Safehip Soft", "series")]
 
 
 def main(argv=None):
