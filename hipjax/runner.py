@@ -416,7 +416,9 @@ def plan(inputs: ModelInputs, cfg: StepConfig, *, protector=None,
     for key in sorted(set(zip(level.tolist(), layered.tolist(), rigid.tolist()))):
         lv, pad, on_rigid = key
         at = np.flatnonzero((level == lv) & (layered == pad) & (rigid == on_rigid))
-        at = at[np.argsort(end[at], kind="stable")]
+        # by each subject's own bound (its end time in reverse mode), so that
+        # a chunk's early exit waits on subjects of about its own length
+        at = at[np.argsort(bounds[at], kind="stable")]
         group_cfg = at_level(base, lv)._replace(layered=pad, rigid_floor=on_rigid)
         if derivative != options.Derivative.REVERSE or trajectory:
             # Every group runs to the batch's latest end (with the early exit,
