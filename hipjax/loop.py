@@ -14,12 +14,16 @@ A step (a "system") is an object made per subject inside the traced function
 and the loop owns everything else, once: the running results (a named
 record), the early exit in blocks of EXIT_BLOCK steps, the trajectory, the
 peak refined between grid points, `peak_reached` and the Results.
+`simulate` is one subject (vmapped by hipjax.runner); `simulate_exiting`
+is the same loop for a whole batch with the early exit, the while loop
+around the vmapped blocks (the same results bit for bit, faster).
 """
 
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hipjax import options
 from hipjax.records import TRAJECTORY_KEYS, Results
@@ -147,27 +151,7 @@ def run(system, cfg) -> Results:
     end and F_s(d_max) > M_h g (for a rigid floor, by the energy argument in
     docs/numerics.md, d never again exceeds d_max and no later force can
     exceed F_s(d_max), which is at most the recorded peak)."""
-    state0, obs0 = system.init()
-    f0 = obs0.force_N
-    dt = jnp.asarray(cfg.dt, f0.dtype)
-
-    def body(carry, i):
-        state, running = carry
-        state = system.step(state)
-        obs = system.observe(state)
-        t = (i + 1).astype(f0.dtype) * dt
-        out = (t, obs) if cfg.trajectory else None
-        return (state, _update(running, obs, t)), out
-
-    def unloaded(state, r):
-        return ((r.compression_m < UNLOADED * r.max_compression_m)
-                & system.past_static(r) & system.settled(state, r))
-
-    def block(c, k):
-        return jax.lax.scan(body, c, k * EXIT_BLOCK + jnp.arange(EXIT_BLOCK),
-                            unroll=cfg.unroll)
-
-    carry0 = (state0, _start(obs0))
+    carry0, f0, dt, body, unloaded, block = _parts(system, cfg)
     n_blocks = cfg.n_steps // EXIT_BLOCK
     out = None
     counted = not isinstance(cfg.n_steps, jax.Array)  # else traced: exits_early
@@ -206,6 +190,37 @@ def run(system, cfg) -> Results:
                 (carry0, jnp.asarray(0)))
     else:
         (_, r), out = jax.lax.scan(body, carry0, jnp.arange(cfg.n_steps), unroll=cfg.unroll)
+    return _results(system, cfg, r, f0, dt, out)
+
+
+def _parts(system, cfg):
+    """The loop's pieces for one subject: (first carry, first force, dt,
+    the step body of a scan, the stop test, a block of EXIT_BLOCK steps)."""
+    state0, obs0 = system.init()
+    f0 = obs0.force_N
+    dt = jnp.asarray(cfg.dt, f0.dtype)
+
+    def body(carry, i):
+        state, running = carry
+        state = system.step(state)
+        obs = system.observe(state)
+        t = (i + 1).astype(f0.dtype) * dt
+        out = (t, obs) if cfg.trajectory else None
+        return (state, _update(running, obs, t)), out
+
+    def unloaded(state, r):
+        return ((r.compression_m < UNLOADED * r.max_compression_m)
+                & system.past_static(r) & system.settled(state, r))
+
+    def block(c, k):
+        return jax.lax.scan(body, c, k * EXIT_BLOCK + jnp.arange(EXIT_BLOCK),
+                            unroll=cfg.unroll)
+
+    return (state0, _start(obs0)), f0, dt, body, unloaded, block
+
+
+def _results(system, cfg, r, f0, dt, out=None):
+    """Results of one subject from its running record (and recorded curve)."""
     zero = jnp.zeros_like(f0)
     trajectory = None
     if cfg.trajectory:
@@ -245,10 +260,61 @@ def simulate(p, cfg, protector=None, dt=None, n_steps=None) -> Results:
             cfg = Timed(cfg, dt, cfg.n_steps, limit=n_steps)
         else:
             cfg = Timed(cfg, dt, cfg.n_steps if n_steps is None else n_steps)
+    return run(_system(p, protector, cfg), cfg)
+
+
+def _system(p, protector, cfg):
     if cfg.layered:
         from hipjax.stack import Stack
 
-        return run(Stack(p, protector, cfg), cfg)
+        return Stack(p, protector, cfg)
     from hipjax.newmark import TwoMass
 
-    return run(TwoMass(p, cfg), cfg)
+    return TwoMass(p, cfg)
+
+
+def simulate_exiting(p, cfg, protector, dt, n_steps):
+    """A whole batch (the leading axis of p, protector and, where they are
+    arrays, dt and n_steps) with the early exit: `simulate` vmapped over
+    the subjects where the loop `exits_early`, the same results bit for bit,
+    with the while loop around the batch instead of inside each subject.
+
+    A while loop under vmap (a predicate per subject) ran each step about
+    1.6 times slower than a scan on 2,048 subjects; here one loop over
+    blocks of EXIT_BLOCK steps runs while any subject has not unloaded, each
+    block vmapped over the batch, each subject's running results frozen after
+    the block at which it unloaded (as in `run`'s fixed-length form), so
+    they are those `run` stops at."""
+    axes = (0, None if protector is None else 0, None if np.ndim(dt) == 0 else 0,
+            None if np.ndim(n_steps) == 0 else 0)
+
+    def parts(pi, ppi, dti, ni):
+        timed = Timed(cfg, dti, ni)
+        system = _system(pi, ppi, timed)
+        return system, timed, _parts(system, timed)
+
+    def start(pi, ppi, dti, ni):
+        return parts(pi, ppi, dti, ni)[2][0]
+
+    def advance(pi, ppi, dti, ni, c, done, k):
+        _, timed, (_, _, _, _, unloaded, block) = parts(pi, ppi, dti, ni)
+        new, _ = block(c, k)
+        r = jax.tree.map(lambda old, x: jnp.where(done, old, x), c[1], new[1])
+        return (new[0], r), done | unloaded(new[0], r) | ((k + 1) * EXIT_BLOCK >= timed.n_steps)
+
+    def finish(pi, ppi, dti, ni, r):
+        system, timed, (_, f0, dt_, _, _, _) = parts(pi, ppi, dti, ni)
+        return _results(system, timed, r, f0, dt_)
+
+    carry = jax.vmap(start, in_axes=axes)(p, protector, dt, n_steps)
+    done = jnp.zeros(jax.tree.leaves(p)[0].shape[:1], bool)
+
+    def turn(loop_carry):
+        c, done, k = loop_carry
+        c, done = jax.vmap(advance, in_axes=axes + (0, 0, None))(p, protector, dt, n_steps,
+                                                                  c, done, k)
+        return c, done, k + 1
+
+    (_, r), _, _ = jax.lax.while_loop(lambda lc: jnp.any(~lc[1]), turn,
+                                      (carry, done, jnp.asarray(0)))
+    return jax.vmap(finish, in_axes=axes + (0,))(p, protector, dt, n_steps, r)

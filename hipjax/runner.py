@@ -43,6 +43,8 @@ GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
 # step count; else None): one compilation per option set and batch shape
 # serves every step level and end time (loop.Timed).
 _batched = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, None, None)), static_argnums=1)
+# ... with the early exit, the while loop around the batch (loop.simulate_exiting)
+_exiting = jax.jit(loop.simulate_exiting, static_argnums=1)
 # ... and per subject: the groups of a small traced run merged (`_merged`).
 _batched_each = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, 0, 0)), static_argnums=1)
 
@@ -521,6 +523,9 @@ def _merged(plan, dtype):
 
 def _call(inputs, static, pads, dt, n_steps):
     pads = pads if static.layered else None
+    if n_steps is not None and loop.exits_early(static._replace(n_steps=loop.EXIT_BLOCK)):
+        return _exiting(inputs, static, pads, dt if np.ndim(dt) == 0 else jnp.asarray(dt),
+                        n_steps if np.ndim(n_steps) == 0 else jnp.asarray(n_steps))
     if np.ndim(dt) == 0:
         return _batched(inputs, static, pads, dt, n_steps)
     return _batched_each(inputs, static, pads, jnp.asarray(dt), jnp.asarray(n_steps))
