@@ -62,7 +62,7 @@ def main(argv=None):
         return jnp.sum(weights * jnp.log(jnp.abs(f(t))))
 
     def plain(t):
-        return jnp.sum(weights * jnp.log(jnp.abs(bayes._predict(cal, t))))
+        return jnp.sum(weights * jnp.log(jnp.abs(bayes.predict(cal, t))))
     rows = []
     fwd = timed(jax.jit(f), theta, repeats=args.repeats)
     rows.append(("forward, 1 chain", fwd, 1.0))
@@ -93,12 +93,12 @@ def main(argv=None):
                                                 for n in bayes.PHYSICAL])))
     prior = np.array([[0.0] * 5, [-0.8, -1.0, 1.0, 1.0, -1.4], [0.5, 0.5, -0.5, -0.5, 0.7],
                       [-1.0, 0.5, 0.0, 0.0, 1.0]])
-    finer = jax.jit(jax.vmap(lambda t: bayes._predict(fine, t)))
+    finer = jax.jit(jax.vmap(lambda t: bayes.predict(fine, t)))
     print(f"time steps against {sorted({g.cfg.dt for g in fine.plan.groups})} s "
           "(no relaxation):")
     for name, plan, thetas in (("sampler's plan, posterior 95 % box (32 corners)", cal, corners),
                                ("MAP fit's plan, 4 points within 2 prior SD", start, prior)):
-        a = np.asarray(jax.jit(jax.vmap(lambda t, c=plan: bayes._predict(c, t)))(thetas))
+        a = np.asarray(jax.jit(jax.vmap(lambda t, c=plan: bayes.predict(c, t)))(thetas))
         b = np.asarray(finer(thetas))
         rel = np.abs(a[:, cal.log_target] / b[:, cal.log_target] - 1)
         pp = np.abs(a - b)[:, ~cal.log_target]
