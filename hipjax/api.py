@@ -135,8 +135,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
         warnings.warn(f"end time {t_end or cfg.n_steps * cfg.dt:.3f} s came before the peak of "
                       f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}; pass a larger "
                       "t_end", PeakNotReachedWarning, stacklevel=2)
-        for i in np.flatnonzero(~reached):
-            flags.setdefault(int(i), []).append("peak not reached")
+        flags.add_rows(np.flatnonzero(~reached), "peak not reached")
     change = None
     if not np.all(res.step_resolved):
         rows = np.flatnonzero(~np.asarray(res.step_resolved))
@@ -201,9 +200,9 @@ def _quantiles(parameter_set, params, inputs, subjects, pads, cfg, flags, progre
     res = runner.simulate_batch(tiled, draw_cfg, protector=tiled_pads, progress=progress)
     peaks = np.asarray(res.peak_force_N, float).reshape(n_draws, n)
     doubtful = ~(np.asarray(res.peak_reached) & np.asarray(res.step_resolved))
-    for i in np.flatnonzero(doubtful.reshape(n_draws, n).any(axis=0)):
-        flags.setdefault(int(i), []).append("uncertainty: some posterior draws did not reach "
-                                            "the peak or resolve the floor")
+    flags.add_rows(np.flatnonzero(doubtful.reshape(n_draws, n).any(axis=0)),
+                   "uncertainty: some posterior draws did not reach the peak or resolve "
+                   "the floor")
     return _posterior.predictive_quantiles(peaks, draws)
 
 
@@ -281,8 +280,7 @@ def _validity_flags(flags, inputs, subjects, res, tissue_d, law=options.SPRING_L
                                                                  float))))
     for mask, messages in checks:
         rows = np.flatnonzero(mask)
-        for i, message in zip(rows.tolist(), messages(rows)):
-            flags.setdefault(i, []).append(message)
+        flags.add_rows(rows, messages(rows))
 
 
 def trajectory(frame, **options_of_predict):

@@ -188,7 +188,7 @@ def to_subjects(frame, params, *, source="input", allowed=()):
     """Validate a frame of subjects; returns (Subjects of numpy arrays, floor
     names, flags).
 
-    flags is a dict row index -> list of warnings (rows without any are not
+    flags is a Flags record of per-row warnings (rows without any are not
     in it), e.g. a BMI outside the range over which the regressions are
     trusted. The checks run in a fixed order (columns, required values, sex,
     fall, floor, damping, tissue thickness, BMI), so the first error a frame
@@ -245,11 +245,44 @@ def to_subjects(frame, params, *, source="input", allowed=()):
         floor_damping_ratio=value_or("floor_damping_ratio", float(params.floor_damping_ratio)),
     )
     _check_tissue(subjects, bmi, params, source)
-    flags = {}
-    for i in np.flatnonzero((bmi < BMI_RANGE[0]) | (bmi > BMI_RANGE[1])):
-        flags.setdefault(int(i), []).append(
-            f"bmi {bmi[i]:.1f} outside {BMI_RANGE[0]:g}-{BMI_RANGE[1]:g}")
+    flags = Flags()
+    outside = np.flatnonzero((bmi < BMI_RANGE[0]) | (bmi > BMI_RANGE[1]))
+    flags.add_rows(outside, [f"bmi {b:.1f} outside {BMI_RANGE[0]:g}-{BMI_RANGE[1]:g}"
+                             for b in np.asarray(bmi, float)[outside].tolist()])
     return subjects, floor_text, flags
+
+
+class Flags:
+    """Per-row warnings, in the order they were raised: `add_rows` takes
+    rows (indices) and one message each (or one message for all), `column`
+    joins them into the output's warnings column ("; " between two of a
+    row). Kept as batches, not a dict of lists: a standing-fall cohort under
+    lau2022 flags most of its rows, and a million per-row list appends cost
+    more than the simulation of a rigid floor's chunk."""
+
+    def __init__(self):
+        self._batches = []
+
+    def add_rows(self, rows, messages):
+        rows = np.asarray(rows, int).reshape(-1)
+        if rows.size == 0:
+            return
+        if isinstance(messages, str):
+            messages = [messages] * rows.size
+        values = np.empty(rows.size, dtype=object)
+        values[:] = list(messages)
+        self._batches.append((rows, values))
+
+    def add(self, row, message):
+        self.add_rows([row], [message])
+
+    def column(self, n):
+        """The warnings of n rows as an object array of strings ("" for none)."""
+        out = np.full(n, "", dtype=object)
+        for rows, values in self._batches:
+            current = out[rows]
+            out[rows] = np.where(current == "", values, current + "; " + values)
+        return out
 
 
 def _sexes(frame, source):
@@ -400,8 +433,5 @@ def to_frame(frame, inputs, subjects, floors, flags, params, res):
             if name == "floor_stiffness_N_per_m":
                 column = np.where(rigid, np.nan, column)
             out[f"d_peak_d_{name}"] = column
-    warnings_column = np.full(len(out), "", dtype=object)
-    for i, messages in flags.items():
-        warnings_column[i] = "; ".join(messages)
-    out["warnings"] = warnings_column
+    out["warnings"] = flags.column(len(out))
     return out
