@@ -675,9 +675,9 @@ def simulate_batch(inputs: ModelInputs, cfg: StepConfig, *, protector=None, grad
 # benchmarks/protector_accuracy.py's rows against SciPy was the same,
 # 2.6e-5 and 2.8e-4, and the mean step count 2.2, 2.4 and 2.9 times the
 # default's; at 1.05 one row of tests/test_protector.py's went from 5.9e-6 to
-# 2.4e-5, at 1.1 none moved). The first guess only decides how often a row runs: on a
-# standing-fall cohort under a catalogue pad no row ran twice, against 980
-# of 2,000 from FIRST_REACH alone.
+# 2.4e-5, at 1.1 none moved). The first guess only decides how often a row
+# runs: on a standing-fall cohort under a catalogue pad no row ran twice,
+# against 980 of 2,000 from FIRST_REACH alone.
 FIRST_REACH = 0.5
 REACH_MARGIN = 1.1
 PREPASS_COARSER = 2

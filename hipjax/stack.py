@@ -24,8 +24,8 @@ rigid floor). So the step is Newton on two unknowns,
 
 with a closed-form 2x2 solve, and an implicit derivative (the derivative of
 the solution, not of the iterations), as the two-mass step's scalar Newton.
-Where the tissue's force is piecewise linear in q_t (the exact nested spring
-under Kelvin-Voigt contact, hipjax.newmark.closed_form), R_t = 0 is solved in
+Where the tissue's force is piecewise linear in q_t (the exact nested or
+series spring under Kelvin-Voigt contact, hipjax.newmark.closed_form), R_t = 0 is solved in
 closed form inside a scalar Newton on R_p (_solve_reduced): one iteration
 where two were needed on the 2x2 system.
 """
@@ -149,8 +149,8 @@ REDUCED_ITERATIONS = 1
 
 def _solve_reduced(cfg, q0, k, p, pc, sc, hc):
     """Newton on the pad's equation alone, the tissue's solved in closed form
-    inside it (newmark._solve_linear: the exact nested spring under
-    Kelvin-Voigt contact is piecewise linear in q_t).
+    inside it (newmark._solve_linear: the exact nested or series spring
+    under Kelvin-Voigt contact is piecewise linear in q_t).
 
     For a pad force F_p, R_t = 0 gives q_t(F_p) without iterating, with
     dq_t/dF_p = 1 / (m_p (1 + alpha_t s_t)); R_p is then a function of q_p
