@@ -25,9 +25,9 @@ rigid floor). So the step is Newton on two unknowns,
 with a closed-form 2x2 solve, and an implicit derivative (the derivative of
 the solution, not of the iterations), as the two-mass step's scalar Newton.
 Where the tissue's force is piecewise linear in q_t (the exact nested or
-series spring under Kelvin-Voigt contact, hipjax.newmark.closed_form), R_t = 0 is solved in
-closed form inside a scalar Newton on R_p (_solve_reduced): one iteration
-where two were needed on the 2x2 system.
+series spring under Kelvin-Voigt contact, hipjax.newmark.closed_form),
+R_t = 0 is solved in closed form inside a scalar Newton on R_p
+(_solve_reduced): one iteration where two were needed on the 2x2 system.
 """
 
 import functools
