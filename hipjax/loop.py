@@ -273,7 +273,7 @@ def _system(p, protector, cfg):
     return TwoMass(p, cfg)
 
 
-def simulate_exiting(p, cfg, protector, dt, n_steps):
+def simulate_exiting(p, cfg, protector, dt, n_steps, make=None):
     """A whole batch (the leading axis of p, protector and, where they are
     arrays, dt and n_steps) with the early exit: `simulate` vmapped over
     the subjects where the loop `exits_early`, the same results bit for bit,
@@ -284,13 +284,15 @@ def simulate_exiting(p, cfg, protector, dt, n_steps):
     blocks of EXIT_BLOCK steps runs while any subject has not unloaded, each
     block vmapped over the batch, each subject's running results frozen after
     the block at which it unloaded (as in `run`'s fixed-length form), so
-    they are those `run` stops at."""
+    they are those `run` stops at. make(p, protector, cfg) makes a subject's
+    step (default: the two-mass model, or the stack with cfg.layered)."""
+    make = _system if make is None else make
     axes = (0, None if protector is None else 0, None if np.ndim(dt) == 0 else 0,
             None if np.ndim(n_steps) == 0 else 0)
 
     def parts(pi, ppi, dti, ni):
         timed = Timed(cfg, dti, ni)
-        system = _system(pi, ppi, timed)
+        system = make(pi, ppi, timed)
         return system, timed, _parts(system, timed)
 
     def start(pi, ppi, dti, ni):
