@@ -273,9 +273,6 @@ class Flags:
         values[:] = list(messages)
         self._batches.append((rows, values))
 
-    def add(self, row, message):
-        self.add_rows([row], [message])
-
     def column(self, n):
         """The warnings of n rows as an object array of strings ("" for none)."""
         out = np.full(n, "", dtype=object)

@@ -523,7 +523,7 @@ def _merged(plan, dtype):
 
 def _call(inputs, static, pads, dt, n_steps):
     pads = pads if static.layered else None
-    if n_steps is not None and loop.exits_early(static._replace(n_steps=loop.EXIT_BLOCK)):
+    if n_steps is not None and loop.exits_early(static):
         return _exiting(inputs, static, pads, dt if np.ndim(dt) == 0 else jnp.asarray(dt),
                         n_steps if np.ndim(n_steps) == 0 else jnp.asarray(n_steps))
     if np.ndim(dt) == 0:
