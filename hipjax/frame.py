@@ -127,9 +127,6 @@ def check_columns(frame, source, allowed=()):
         if close:
             raise InputError(f"unknown column '{column}': did you mean '{close[0]}'? Input "
                              f"columns are {list(INPUT_COLUMNS)}", source=source)
-    if extra:
-        warnings.warn(f"{source}: column(s) {extra} are not hipjax inputs; they are carried "
-                      "to the output unchanged", ExtraColumnsWarning, stacklevel=4)
     missing = [c for c in REQUIRED if c not in frame.columns]
     if missing:
         hint = ""
@@ -139,6 +136,10 @@ def check_columns(frame, source, allowed=()):
         raise InputError(f"missing required column(s) {missing}{hint}", source=source)
     if len(frame) == 0:
         raise InputError("no rows", source=source)
+    # Only for a frame that is otherwise accepted: a refused one says why, alone.
+    if extra:
+        warnings.warn(f"{source}: column(s) {extra} are not hipjax inputs; they are carried "
+                      "to the output unchanged", ExtraColumnsWarning, stacklevel=4)
 
 
 def to_protectors(frame, *, source="input", default="none"):

@@ -1,5 +1,7 @@
 """Every bad input gets an InputError that names the row, the column, the range."""
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -54,14 +56,18 @@ def test_missing_required_column():
 def test_a_csv_with_another_separator_is_named_as_such(tmp_path):
     # A semicolon- or tab-separated file reads as one column: the error says
     # that the columns must be separated by commas, not only what is missing.
-    from hipjax import io
+    from hipjax import frame, io
 
     for sep in (";", "\t"):
         path = tmp_path / "s.csv"
         path.write_text(sep.join(["sex", "height_m", "mass_kg"]) + "\n" +
                         sep.join(["F", "1.6", "60"]) + "\n")
-        with pytest.raises(hipjax.InputError, match="separated by commas"):
-            hipjax.predict(io.read_table(path))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with pytest.raises(hipjax.InputError, match="separated by commas"):
+                hipjax.predict(io.read_table(path))
+        # the refusal alone: no warning that the one-column header is an extra column
+        assert not [w for w in caught if issubclass(w.category, frame.ExtraColumnsWarning)]
 
 
 def test_no_damping_table_refuses_with_instructions():
