@@ -297,17 +297,30 @@ def _scaled(cal, inputs, factors):
 
 def _run(cal, factors):
     """(peak, max compression, time to peak, peak reached) per subject (1,
-    1, 0, True for a subject no simulated target needs)."""
-    n = factors.shape[0]
-    fill = (jnp.ones(n), jnp.ones(n), jnp.zeros(n), jnp.ones(n, bool))
+    1, 0, True for a subject no simulated target needs). factors (n, F), or
+    (B, n, F): B sets of factors (a sampler's chains) run as one batch of
+    B n subjects (runner.repeated), each output then (B, n)."""
+    stacked = factors.ndim == 3
+    copies = factors.shape[0] if stacked else 1
+    n = factors.shape[-2]
+    size = copies * n
+    fill = (jnp.ones(size), jnp.ones(size), jnp.zeros(size), jnp.ones(size, bool))
     if cal.plan is None:
-        return fill
-    p = _scaled(cal, cal.inputs, factors)
-    res = runner.run(cal.plan, _subset(p, cal.simulated))
-    out = (res.peak_force_N, res.max_compression_m, res.time_to_peak_s, res.peak_reached)
-    if cal.simulated is None:
-        return out
-    return tuple(f.at[cal.simulated].set(x) for f, x in zip(fill, out))
+        out = fill
+    else:
+        inputs = cal.inputs
+        simulated = cal.simulated
+        if copies > 1:
+            inputs = jax.tree.map(lambda x: jnp.tile(x, copies) if jnp.ndim(x) == 1 else x,
+                                  inputs)
+            if simulated is not None:
+                simulated = (n * np.arange(copies)[:, None] + simulated[None, :]).ravel()
+        p = _scaled(cal, inputs, factors.reshape(size, factors.shape[-1]))
+        res = runner.run(runner.repeated(cal.plan, copies), _subset(p, simulated))
+        out = (res.peak_force_N, res.max_compression_m, res.time_to_peak_s, res.peak_reached)
+        if simulated is not None:
+            out = tuple(f.at[simulated].set(x) for f, x in zip(fill, out))
+    return tuple(x.reshape(copies, n) for x in out) if stacked else out
 
 
 def simulate(cal, theta):
@@ -316,28 +329,59 @@ def simulate(cal, theta):
     return _run(cal, log_factors(cal, theta))
 
 
+def _stacked_under_vmap(fn):
+    """fn(factors) -> a tuple of arrays whose leading axis is the subjects',
+    with a vmap rule that runs the mapped factor sets as one batch of
+    subjects (_run's (B, n, F) form) instead of mapping the simulation's
+    early-exit loops over the sets. On the calibration (series law, 2
+    chains, 150 + 150 iterations) that halved numpyro's vectorised sampling
+    time (benchmarks/bayes.py). Results equal the mapped ones to rounding
+    (tests/test_bayes.py)."""
+    from jax.custom_batching import custom_vmap
+
+    wrapped = custom_vmap(fn)
+
+    @wrapped.def_vmap
+    def rule(axis_size, in_batched, factors):
+        out = fn(factors)   # factors (B, n, F) where mapped
+        return out, jax.tree.map(lambda _: in_batched[0], out)
+
+    return wrapped
+
+
 def _responses(cal):
     """factors -> (peak, max compression, time to peak), with a JVP rule that
     uses the structure of the batch: subject i depends on its own factors
     only, so one stacked forward-mode tangent per factor column (all
     subjects' log_k, all log_c, ...) gives every subject's derivatives,
     whatever the number of parameters above; the rule is linear in the
-    tangents, so reverse mode transposes it."""
+    tangents, so reverse mode transposes it. Vectorised over sets of factors
+    (chains), both run the sets as one batch of subjects
+    (_stacked_under_vmap)."""
+
+    def run(factors):
+        return _run(cal, factors)[:3]
+
+    def pushed(factors):
+        # (values, per factor column the derivatives (F, ..., n))
+        def push(e):
+            return jax.jvp(run, (factors,), (jnp.broadcast_to(e, factors.shape),))
+
+        value, derivatives = jax.vmap(push, out_axes=(None, 0))(jnp.eye(factors.shape[-1]))
+        if factors.ndim == 3:  # (F, B, n) -> (B, F, n): the set's axis leads
+            derivatives = tuple(jnp.swapaxes(d, 0, 1) for d in derivatives)
+        return value, derivatives
+
+    primal, tangents = _stacked_under_vmap(run), _stacked_under_vmap(pushed)
 
     @jax.custom_jvp
     def f(factors):
-        return _run(cal, factors)[:3]
+        return primal(factors)
 
     @f.defjvp
-    def f_jvp(primals, tangents):
-        (factors,), (t,) = primals, tangents
-        basis = jnp.eye(factors.shape[1])
-
-        def push(e):
-            return jax.jvp(lambda x: _run(cal, x)[:3], (factors,),
-                           (jnp.broadcast_to(e, factors.shape),))
-
-        value, derivatives = jax.vmap(push, out_axes=(None, 0))(basis)
+    def f_jvp(primals, tangents_in):
+        (factors,), (t,) = primals, tangents_in
+        value, derivatives = tangents(factors)
         return value, tuple(jnp.einsum("jn,nj->n", d, t) for d in derivatives)
 
     return f

@@ -268,6 +268,25 @@ class Plan:
         return self.dt / 2.0 ** self.level
 
 
+def repeated(plan: Plan, copies: int) -> Plan:
+    """plan for `copies` copies of its batch one after another (subject i of
+    copy c at c * plan.n + i), each in the group, at the step and to the end
+    time it has in plan: a batch of batches (a sampler's vectorised chains)
+    as one batch, one loop per group instead of a loop under vmap."""
+    copies = int(copies)
+    if copies < 1:
+        raise ValueError(f"copies {copies} must be at least 1")
+    if copies == 1:
+        return plan
+    offsets = plan.n * np.arange(copies)
+    return dataclasses.replace(
+        plan,
+        groups=tuple(g._replace(index=(offsets[:, None] + g.index[None, :]).ravel())
+                     for g in plan.groups),
+        level=np.tile(plan.level, copies), resolved=np.tile(plan.resolved, copies),
+        end_s=np.tile(plan.end_s, copies))
+
+
 # The budget every plan is held to before anything runs (docs/limits.md): no
 # subject may need more than MAX_STEPS_PER_SUBJECT time steps (1e7: a tenth of
 # a second of compute each, 500 s of impact at the default step), and no

@@ -74,6 +74,32 @@ def test_forward_mode_gradient(rigid):
         assert float(g[i]) == pytest.approx(float(fd), rel=1e-6, abs=1e-6)
 
 
+def test_chains_vectorised_as_one_batch_equal_each_chain_alone():
+    # numpyro's vectorised chains vmap the predictor; its vmap rule runs the
+    # chains' subjects as one batch (runner.repeated). Each chain's values
+    # and gradient must be those it has alone. Targets from four protocols,
+    # two floors and an input sub-model (so some subjects are not simulated),
+    # with the inputs calibrated (every factor column). Tolerance 1e-10
+    # relative: the same float64 arithmetic in a larger batch differs by
+    # rounding only (4e-13 measured on the full calibration).
+    t = data.load_calibration_targets()
+    cal = bayes.prepare(t.iloc[[0, 5, 15, 18, 21, 25]], inputs=True)
+    f = bayes.predictor(cal)
+    weights = jnp.linspace(0.5, 1.5, cal.n_targets)
+
+    def loss(x):
+        return jnp.sum(weights * jnp.log(jnp.abs(f(x))))
+
+    rng = np.random.default_rng(1)
+    thetas = jnp.asarray(0.2 * rng.standard_normal((3, len(cal.names))))
+    values = jax.jit(jax.vmap(f))(thetas)
+    grads = jax.jit(jax.vmap(jax.grad(loss)))(thetas)
+    alone_f, alone_g = jax.jit(f), jax.jit(jax.grad(loss))
+    for i in range(3):
+        np.testing.assert_allclose(values[i], alone_f(thetas[i]), rtol=1e-10)
+        np.testing.assert_allclose(grads[i], alone_g(thetas[i]), rtol=1e-10, atol=1e-12)
+
+
 def test_map_recovers_known_coefficients(rigid):
     import dataclasses
 
