@@ -8,7 +8,12 @@ Rows (all in one run, so the ratios compare like with like):
   - one gradient of a scalar of them through the forward-mode rule
     (fitting.bayes._responses: two stacked tangents per subject) and through
     plain reverse mode;
-  - the same for four chains vectorised into one batch (the sampler's shape);
+  - the same for four chains vectorised into one batch (the sampler's shape),
+    through the predictor's vmap rule (the chains' subjects as one batch) and
+    without it (the simulation's loops mapped over the chains), and the four
+    one after another (lax.map);
+  - --law NAME: the same rows under another tissue law (centred on theta = 0;
+    the time-step check below is the nested law's and is then skipped);
   - the targets at the calibration's time steps against four times finer ones,
     over the shipped posterior's range and the prior's;
   - with --sample: the sampling time of 4 chains x 1,000 draws after 300 warm-up,
@@ -47,15 +52,25 @@ def main(argv=None):
     ap.add_argument("--sample", action="store_true", help="also time the full posterior")
     ap.add_argument("--workers", type=int, default=None,
                     help="processes for --sample (default: one per CPU core)")
+    ap.add_argument("--law", default="nested", help="the tissue law (default: nested)")
     args = ap.parse_args(argv)
     targets = data.load_calibration_targets()
     box = pd.read_csv(data.data_dir() / "calibration_posterior.csv").set_index("parameter")
     # The sampler's plan: centred on the shipped posterior's mean (sample()
     # centres it on the MAP, a few hundredths away).
-    start = bayes.prepare(targets)
-    cal = bayes.centred(start, box.loc[list(bayes.PHYSICAL), "mean"].to_numpy(float))
-    theta = jnp.asarray([-0.1, -0.4, 0.3, 0.0, -0.9])
+    start = bayes.prepare(targets, law=args.law)
+    if args.law == "nested":
+        cal = bayes.centred(start, box.loc[list(bayes.PHYSICAL), "mean"].to_numpy(float))
+        theta = jnp.asarray([-0.1, -0.4, 0.3, 0.0, -0.9])
+    else:
+        theta = jnp.zeros(len(start.names))
+        cal = bayes.centred(start, theta)
     f = bayes.predictor(cal)
+    # The same predictor without the vmap rule (bayes._stacked_under_vmap):
+    # under vmap the simulation's loops are mapped over the chains.
+    rule, bayes._stacked_under_vmap = bayes._stacked_under_vmap, lambda fn: fn
+    f_mapped = bayes.predictor(cal)
+    bayes._stacked_under_vmap = rule
     weights = jnp.linspace(0.5, 1.5, cal.n_targets)
 
     def loss(t):
@@ -75,6 +90,17 @@ def main(argv=None):
     rows.append(("forward, 4 chains vectorised", fwd4, None))
     rows.append(("gradient, forward-mode rule, 4 chains",
                  timed(jax.jit(jax.vmap(jax.grad(loss))), four, repeats=args.repeats), None))
+
+    def loss_mapped(t):
+        return jnp.sum(weights * jnp.log(jnp.abs(f_mapped(t))))
+    rows.append(("forward, 4 chains, loops mapped (no vmap rule)",
+                 timed(jax.jit(jax.vmap(f_mapped)), four, repeats=args.repeats), None))
+    rows.append(("gradient, 4 chains, loops mapped (no vmap rule)",
+                 timed(jax.jit(jax.vmap(jax.grad(loss_mapped))), four, repeats=args.repeats),
+                 None))
+    rows.append(("gradient, 4 chains one after another (lax.map)",
+                 timed(jax.jit(lambda x: jax.lax.map(jax.grad(loss), x)), four,
+                       repeats=args.repeats), None))
     steps = sum(g.cfg.n_steps * len(g.index) for g in cal.plan.groups)
     print(f"{cal.n_targets} targets, {len(cal.sex)} simulated subjects, groups "
           f"{[(len(g.index), g.cfg.dt, g.cfg.n_steps) for g in cal.plan.groups]} "
@@ -84,6 +110,9 @@ def main(argv=None):
     for name, t, _ in rows:
         base = fwd4 if "4 chains" in name else fwd
         print(f"| {name} | {1e3 * t:.1f} | {t / base:.2f}x |")
+    if args.law != "nested":
+        print("(the time-step check and --sample are the nested law's: run without --law)")
+        return
     # The time steps, against steps four times finer with no relaxation of the
     # light floors' step: the sampler's plan at the 32 corners of the shipped
     # posterior's 95 % box (data/calibration_posterior.csv), the MAP fit's plan

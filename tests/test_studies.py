@@ -226,6 +226,33 @@ def test_a_small_traced_run_merges_its_step_levels_without_changing_a_result():
                                    d(lambda k: grouped(plan, k).sum())(k), rtol=1e-10)
 
 
+def test_a_repeated_plan_runs_each_copy_as_the_plan_runs_the_batch():
+    # runner.repeated(plan, 3) on three copies of a batch (each copy with its
+    # own stiffness factor): copy c's peaks are those of plan on copy c alone.
+    # A batch of three step levels (light floors), planned for forward mode
+    # (loops that exit early, merged). rtol 1e-12: the same arithmetic in a
+    # larger batch, vectorised differently; a subject run at another's step or
+    # from another copy's inputs moves by far more (1.3e-7 and more).
+    frame = population.cohort(6, seed=11).assign(floor="rigid")
+    inputs, *_ = hipjax.prepare(frame)
+    inputs = inputs._replace(rigid=np.zeros(6, bool),
+                             floor_mass_kg=np.array([50.0, 50.0, 0.2, 0.2, 0.05, 0.05]),
+                             floor_stiffness_N_per_m=np.full(6, 2e6),
+                             floor_damping_ratio=np.full(6, 0.3))
+    plan = runner.plan(inputs, runner.config(inputs), derivative="forward")
+    assert len(set(plan.level.tolist())) >= 2
+    factors = np.array([0.8, 1.0, 1.3])
+    tiled = jax.tree.map(lambda x: np.tile(x, 3) if np.ndim(x) == 1 else x, inputs)
+    tiled = tiled._replace(stiffness_N_per_m=tiled.stiffness_N_per_m * np.repeat(factors, 6))
+    together = runner.run(runner.repeated(plan, 3), tiled).peak_force_N.reshape(3, 6)
+    for c, f in enumerate(factors):
+        alone = runner.run(plan, inputs._replace(stiffness_N_per_m=inputs.stiffness_N_per_m * f))
+        np.testing.assert_allclose(together[c], alone.peak_force_N, rtol=1e-12)
+    assert runner.repeated(plan, 1) is plan
+    with pytest.raises(ValueError, match="copies"):
+        runner.repeated(plan, 0)
+
+
 def test_small_batches_pad_to_few_sizes_at_little_cost():
     # devices.small_size: every n up to SMALL_BATCH maps to one of 15 sizes
     # (one compilation each), never below n, at most 1.5x n from 4 on (a
