@@ -79,7 +79,7 @@ def fit_errors(residuals, *, band=0.2, title="Fitted against measured, per targe
             ax.plot(scale * rows["error"].to_numpy(float), at, marker, ls="none",
                     label=quantity.replace("_", " "))
         ax.set_yticks(y, part["target_id"].astype(str), fontsize=7)
-        ax.invert_yaxis()
+        ax.set_ylim(len(part) - 0.5, -0.5)  # the first row on top, half a row clear of the frame
         ax.set_xlabel(label)
         ax.grid(alpha=0.3, axis="x")
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))

@@ -149,3 +149,9 @@ def test_the_fit_error_plot_puts_each_target_at_its_own_error():
                     placed[names[int(yi)]] = float(xi)
     assert placed == pytest.approx({"f1": 10.0, "f2": 5.0, "k1": -25.0, "a1": 1.5})
     assert [t.get_text() for t in bottom.get_yticklabels()] == ["a1"]
+    # The first row on top, every marker half a row clear of the frame (a
+    # marker on the frame is cut in half).
+    for ax in (top, bottom):
+        low, high = ax.get_ylim()
+        rows = len(ax.get_yticklabels())
+        assert (low, high) == pytest.approx((rows - 0.5, -0.5))
