@@ -333,10 +333,10 @@ def _stacked_under_vmap(fn):
     """fn(factors) -> a tuple of arrays whose leading axis is the subjects',
     with a vmap rule that runs the mapped factor sets as one batch of
     subjects (_run's (B, n, F) form) instead of mapping the simulation's
-    early-exit loops over the sets. On the calibration (series law, 2
-    chains, 150 + 150 iterations) that halved numpyro's vectorised sampling
-    time (benchmarks/bayes.py). Results equal the mapped ones to rounding
-    (tests/test_bayes.py)."""
+    early-exit loops over the sets: four chains' gradient 1.5x faster under
+    the series law (`python benchmarks/bayes.py --law series`), numpyro's
+    vectorised sampling 1.8x (docs/calibration.md). Results equal the mapped
+    ones to rounding (tests/test_bayes.py)."""
     from jax.custom_batching import custom_vmap
 
     wrapped = custom_vmap(fn)
