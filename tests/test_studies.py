@@ -180,6 +180,15 @@ def test_one_compilation_serves_every_step_level_and_end_time():
         np.testing.assert_allclose(peaks, np.broadcast_to(peaks[-1], peaks.shape), rtol=1e-3)
 
 
+def _light_floor_batch():
+    """Six subjects on compliant floors of 50, 0.2 and 0.05 kg: three step levels."""
+    inputs, *_ = hipjax.prepare(population.cohort(6, seed=11).assign(floor="rigid"))
+    return inputs._replace(rigid=np.zeros(6, bool),
+                           floor_mass_kg=np.array([50.0, 50.0, 0.2, 0.2, 0.05, 0.05]),
+                           floor_stiffness_N_per_m=np.full(6, 2e6),
+                           floor_damping_ratio=np.full(6, 0.3))
+
+
 def test_a_small_traced_run_merges_its_step_levels_without_changing_a_result():
     # runner.run on a small batch whose subjects need more than one step level
     # (light floors) runs each option set as one call with dt and the step
@@ -188,12 +197,7 @@ def test_a_small_traced_run_merges_its_step_levels_without_changing_a_result():
     # step's arithmetic is the same, only its vectorisation differs; a subject
     # run at another subject's dt would move its peak by the discretisation
     # error, 1.3e-7 measured).
-    frame = population.cohort(6, seed=11).assign(floor="rigid")
-    inputs, *_ = hipjax.prepare(frame)
-    m_f = np.array([50.0, 50.0, 0.2, 0.2, 0.05, 0.05])
-    inputs = inputs._replace(rigid=np.zeros(6, bool), floor_mass_kg=m_f,
-                             floor_stiffness_N_per_m=np.full(6, 2e6),
-                             floor_damping_ratio=np.full(6, 0.3))
+    inputs = _light_floor_batch()
     cfg = runner.config(inputs)
 
     def merged(plan, k):
@@ -233,12 +237,7 @@ def test_a_repeated_plan_runs_each_copy_as_the_plan_runs_the_batch():
     # (loops that exit early, merged). rtol 1e-12: the same arithmetic in a
     # larger batch, vectorised differently; a subject run at another's step or
     # from another copy's inputs moves by far more (1.3e-7 and more).
-    frame = population.cohort(6, seed=11).assign(floor="rigid")
-    inputs, *_ = hipjax.prepare(frame)
-    inputs = inputs._replace(rigid=np.zeros(6, bool),
-                             floor_mass_kg=np.array([50.0, 50.0, 0.2, 0.2, 0.05, 0.05]),
-                             floor_stiffness_N_per_m=np.full(6, 2e6),
-                             floor_damping_ratio=np.full(6, 0.3))
+    inputs = _light_floor_batch()
     plan = runner.plan(inputs, runner.config(inputs), derivative="forward")
     assert len(set(plan.level.tolist())) >= 2
     factors = np.array([0.8, 1.0, 1.3])
