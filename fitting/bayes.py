@@ -515,7 +515,11 @@ def map_fit(cal, *, steps=200, predict=None):
     from numpyro.infer.util import initialize_model
 
     fn = numpyro_model(cal, predict)
-    info = initialize_model(jax.random.PRNGKey(0), fn, init_strategy=init_to_median)
+    # The start's gradient is not checked here (numpyro would take it op by
+    # op, several seconds from a cold compilation cache); a non-finite one
+    # shows in the fit's end point, which is checked below.
+    info = initialize_model(jax.random.PRNGKey(0), fn, init_strategy=init_to_median,
+                            validate_grad=False)
     potential, postprocess = info.potential_fn, info.postprocess_fn
     flat, unravel = ravel_pytree(info.param_info.z)
     opt = optax.lbfgs()
@@ -535,6 +539,9 @@ def map_fit(cal, *, steps=200, predict=None):
         return (count == 0) | ((count < steps) & (optax.tree_utils.tree_norm(grad) >= 1e-6))
 
     x, _ = jax.jit(lambda x0: jax.lax.while_loop(running, body, (x0, opt.init(x0))))(flat)
+    if not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError("the MAP fit ended on non-finite values: the posterior's gradient is "
+                         "not finite at its start (the prior median) or along the way")
     unconstrained = unravel(x)
     return {k: np.asarray(v) for k, v in postprocess(unconstrained).items()}, unconstrained
 

@@ -241,3 +241,14 @@ def test_a_combination_the_data_leave_to_the_prior_is_not_identified():
             (found, ratio), = cli_bayes.prior_like_directions(names, cov, prior)
             # the direction a - b: precision 1 / 0.5^2 exactly, ratio 1 to rounding
             assert ratio == pytest.approx(1.0, rel=1e-9)
+
+
+def test_a_non_finite_gradient_stops_the_map_fit_with_a_message(rigid):
+    # A predictor whose value is finite everywhere but whose gradient is not
+    # (d sqrt(u) / du at u = 0 is infinite, times 0: NaN): the start is not
+    # checked for its gradient, so the fit's end point must be.
+    def predict(theta):
+        return jnp.ones(rigid.n_targets) * (1.0 + jnp.sqrt(jnp.abs(theta[0] - theta[0])))
+
+    with pytest.raises(ValueError, match="MAP fit ended on non-finite values"):
+        bayes.map_fit(rigid, predict=predict)
