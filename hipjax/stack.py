@@ -169,9 +169,10 @@ def _solve_reduced(cfg, q0, k, p, pc, sc, hc):
         f_t = (hc.inv_pad * f_p - q_t) / hc.alpha_t
         r_p = q_p - k.known_p - hc.inv_pad * f_t + hc.alpha_p * f_p
         j_t = 1.0 + hc.alpha_t * s_t
-        step = r_p / ((1.0 + hc.alpha_p * s_p) * j_t - hc.inv_pad * hc.inv_pad * s_p * s_t)
-        q_p = q_p - j_t * step
-        q_t = q_t - hc.inv_pad * s_p * step
+        den = (1.0 + hc.alpha_p * s_p) * j_t - hc.inv_pad * hc.inv_pad * s_p * s_t
+        # q - J^-1 R, each as one final division (see protector.elastic)
+        q_p = (q_p * den - j_t * r_p) / den
+        q_t = (q_t * den - hc.inv_pad * s_p * r_p) / den
     return q_t, q_p
 
 
