@@ -33,6 +33,7 @@ cheaper than reverse mode through a 3,000-step scan (benchmarks/bayes.py).
 """
 
 import dataclasses
+import functools
 import os
 import time
 
@@ -615,17 +616,32 @@ def _run_chains(job):
     """One part of the chains, job = (cal, init {site: (chains, ...)}, keys
     (chains, 2), settings): (samples, extra fields), each {name: (chains, draws, ...)}."""
     from numpyro.infer import MCMC, NUTS
+    from numpyro.infer.util import constrain_fn, potential_energy
 
     cal, init, key, opt = job
     n = len(next(iter(init.values())))
-    kernel = NUTS(numpyro_model(cal), target_accept_prob=opt["target_accept"],
-                  dense_mass=opt["dense_mass"], max_tree_depth=opt["max_tree_depth"])
+    # NUTS on the model's potential (unconstrained space), compiled once: given
+    # the model itself, numpyro would evaluate the model and its gradient op by
+    # op before the first step (several hundred compilations from a cold cache)
+    # to find a start that `init` already gives. The mass matrix is laid out
+    # as numpyro lays it out for a model (one block of the sites in name
+    # order), so the draws are the same as with the model.
+    model = numpyro_model(cal)
+    block = [tuple(sorted(init))] if opt["dense_mass"] else []
+    kernel = NUTS(potential_fn=jax.jit(functools.partial(potential_energy, model, (), {})),
+                  target_accept_prob=opt["target_accept"], dense_mass=block,
+                  max_tree_depth=opt["max_tree_depth"])
     mcmc = MCMC(kernel, num_warmup=opt["warmup"], num_samples=opt["draws"], num_chains=n,
                 chain_method=opt["chain_method"], progress_bar=opt["progress"])
     start = {k: jnp.asarray(v if n > 1 else v[0]) for k, v in init.items()}
     mcmc.run(jnp.asarray(key if n > 1 else key[0]), init_params=start,
              extra_fields=("diverging", "num_steps"))
-    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    # To the constrained space by the model's own transforms, traced with a
+    # stand-in for the simulation (the latent sites' transforms do not use it).
+    stand_in = numpyro_model(cal, predict=lambda theta: jnp.ones(cal.n_targets))
+    constrain = jax.jit(jax.vmap(jax.vmap(lambda z: constrain_fn(stand_in, (), {}, z))))
+    samples = {k: np.asarray(v)
+               for k, v in constrain(mcmc.get_samples(group_by_chain=True)).items()}
     extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
     return samples, extra
 
