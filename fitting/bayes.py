@@ -612,11 +612,25 @@ def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
                      float(np.mean(extra["num_steps"])), cal)
 
 
+def _nuts(model, sites, *, target_accept, dense_mass, max_tree_depth):
+    """numpyro's NUTS on `model`'s potential, compiled, for a run given its
+    start (init_params, unconstrained): the draws NUTS(model) gives from the
+    same start and keys (one mass-matrix block of the latent `sites` in name
+    order, as numpyro lays it out for a model)."""
+    from numpyro.infer import NUTS
+    from numpyro.infer.util import potential_energy
+
+    return NUTS(potential_fn=jax.jit(functools.partial(potential_energy, model, (), {})),
+                target_accept_prob=target_accept,
+                dense_mass=[tuple(sorted(sites))] if dense_mass else [],
+                max_tree_depth=max_tree_depth)
+
+
 def _run_chains(job):
     """One part of the chains, job = (cal, init {site: (chains, ...)}, keys
     (chains, 2), settings): (samples, extra fields), each {name: (chains, draws, ...)}."""
-    from numpyro.infer import MCMC, NUTS
-    from numpyro.infer.util import constrain_fn, potential_energy
+    from numpyro.infer import MCMC
+    from numpyro.infer.util import constrain_fn
 
     cal, init, key, opt = job
     n = len(next(iter(init.values())))
@@ -626,11 +640,8 @@ def _run_chains(job):
     # to find a start that `init` already gives. The mass matrix is laid out
     # as numpyro lays it out for a model (one block of the sites in name
     # order), so the draws are the same as with the model.
-    model = numpyro_model(cal)
-    block = [tuple(sorted(init))] if opt["dense_mass"] else []
-    kernel = NUTS(potential_fn=jax.jit(functools.partial(potential_energy, model, (), {})),
-                  target_accept_prob=opt["target_accept"], dense_mass=block,
-                  max_tree_depth=opt["max_tree_depth"])
+    kernel = _nuts(numpyro_model(cal), sorted(init), target_accept=opt["target_accept"],
+                   dense_mass=opt["dense_mass"], max_tree_depth=opt["max_tree_depth"])
     mcmc = MCMC(kernel, num_warmup=opt["warmup"], num_samples=opt["draws"], num_chains=n,
                 chain_method=opt["chain_method"], progress_bar=opt["progress"])
     start = {k: jnp.asarray(v if n > 1 else v[0]) for k, v in init.items()}

@@ -252,3 +252,39 @@ def test_a_non_finite_gradient_stops_the_map_fit_with_a_message(rigid):
 
     with pytest.raises(ValueError, match="MAP fit ended on non-finite values"):
         bayes.map_fit(rigid, predict=predict)
+
+
+def test_nuts_on_the_compiled_potential_draws_what_nuts_on_the_model_draws():
+    # bayes._nuts hands numpyro the model's potential instead of the model
+    # (no op-by-op set-up); the mass matrix must be laid out as numpyro lays it
+    # out for a model, or the momenta and so every draw differ. A small model
+    # with a positive and a vector site, warm-up long enough for numpyro to
+    # adapt the mass matrix (its first window closes at iteration 100). The
+    # same program but for where the potential is compiled: 1e-10. (The
+    # default diagonal mass; the dense one's block is laid out the same way.)
+    import numpyro
+    import numpyro.distributions as dist
+    from numpyro.infer import MCMC, NUTS
+
+    def model():
+        a = numpyro.sample("a", dist.Normal(0.0, 1.0))
+        s = numpyro.sample("s", dist.HalfNormal(1.0))
+        b = numpyro.sample("b", dist.Normal(jnp.zeros(2), 2.0))
+        numpyro.sample("y", dist.Normal(a + b[0] - 0.5 * b[1], s),
+                       obs=jnp.array([0.3, 0.5, 0.1, -0.2]))
+
+    init = {"a": jnp.array([0.1, 0.2]), "s": jnp.array([0.0, -0.1]),
+            "b": jnp.array([[0.1, -0.3], [0.2, 0.0]])}
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    draws = []
+    for kernel in (NUTS(model, target_accept_prob=0.9, max_tree_depth=6),
+                   bayes._nuts(model, init, target_accept=0.9, dense_mass=False,
+                               max_tree_depth=6)):
+        mcmc = MCMC(kernel, num_warmup=150, num_samples=20, num_chains=2,
+                    chain_method="vectorized", progress_bar=False)
+        mcmc.run(keys, init_params=init)
+        draws.append(mcmc.get_samples(group_by_chain=True))
+    # the model's draws are constrained, the potential's unconstrained (s = exp)
+    np.testing.assert_allclose(draws[1]["a"], draws[0]["a"], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(draws[1]["b"], draws[0]["b"], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.exp(draws[1]["s"]), draws[0]["s"], rtol=1e-10)
