@@ -6,6 +6,7 @@ header), the column and the valid range.
 """
 
 import difflib
+import types
 import warnings
 
 import numpy as np
@@ -370,7 +371,11 @@ def _floors(frame, num, source):
 def _check_tissue(subjects, bmi, params, source):
     """A positive soft-tissue thickness (or a given one), and a BMI hipjax accepts."""
     sex = subjects.sex
-    stt = np.asarray(tissue.thickness_m(sex, bmi, params))
+    # the regression on the host: the set's two lines as numpy arrays (JAX
+    # would compile each operation anew for every cohort size)
+    lines = types.SimpleNamespace(thickness_slope_mm=np.asarray(params.thickness_slope_mm),
+                                  thickness_intercept_mm=np.asarray(params.thickness_intercept_mm))
+    stt = np.asarray(tissue.thickness_m(sex, bmi, lines))
     no_tissue = (stt <= 0) & ~subjects.has_tissue_thickness
     if no_tissue.any():
         i = int(np.argmax(no_tissue))

@@ -24,6 +24,7 @@ import functools
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr
@@ -77,5 +78,11 @@ def fracture_probability(peak_force_N, s: Strength | None = None):
     """P(S < F): the log-normal failure load's CDF at the peak (differentiable;
     0 at F = 0)."""
     s = s or strength()
-    f = jnp.maximum(jnp.asarray(peak_force_N), 1e-300)
-    return ndtr((jnp.log(f) - s.log_mu) / s.log_sigma)
+    return _probability(jnp.asarray(peak_force_N), s.log_mu, s.log_sigma)
+
+
+@jax.jit
+def _probability(peak_force_N, log_mu, log_sigma):
+    # one compiled program (op by op, a new cohort size compiled each of them)
+    f = jnp.maximum(peak_force_N, 1e-300)
+    return ndtr((jnp.log(f) - log_mu) / log_sigma)
