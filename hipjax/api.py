@@ -36,13 +36,8 @@ def prepare(frame, *, parameter_set=None, source="input", allowed=()):
         _params.load(parameter_set or _params.DEFAULT_SET)
     subjects, floors, flags = _frame.to_subjects(frame, params, source=source,
                                                  allowed=allowed)
-    inputs = _resolve(Subjects(*map(jnp.asarray, subjects)), params)
+    inputs = resolve(Subjects(*map(np.asarray, subjects)), params)
     return inputs, subjects, floors, flags, params
-
-
-# resolve as one compiled program per cohort size: op by op it is about thirty
-# small programs, each compiled anew for every size a process meets.
-_resolve = jax.jit(resolve)
 
 
 def laws(params, spring_law=None, contact=None):

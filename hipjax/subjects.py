@@ -41,6 +41,9 @@ class Subjects(NamedTuple):
     floor_damping_ratio: jax.Array
 
 
+# One compiled program per cohort size (inlined where a caller traces it): op
+# by op it is about thirty small programs, each compiled anew for every size.
+@jax.jit
 def resolve(s: Subjects, params) -> ModelInputs:
     """Model inputs of each subject: overrides where given, else the model."""
     bmi = tissue.bmi(s.height_m, s.mass_kg)
