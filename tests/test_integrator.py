@@ -172,7 +172,7 @@ def _assert_planned_equals_plain(p, spring, law):
     full["peak_reached"] = np.zeros(level.size, bool)
     for lv in np.unique(level):
         at = np.flatnonzero(level == lv)
-        sub = jax.tree.map(lambda x: x[at], p)
+        sub = jax.tree.map(lambda x: np.asarray(x)[at], p)
         res = runner.kernel(sub, cfg._replace(early_exit=False, dt=cfg.dt / 2**int(lv),
                                              n_steps=cfg.n_steps * 2**int(lv)))
         for f in fields:
