@@ -108,12 +108,13 @@ def _residual(cfg, q, k, p, pc, sc, hc):
 
 
 def _newton_update(r, slopes, hc):
-    """J^-1 r, by Cramer's rule (det J = 1 + alpha_t s_t + alpha_p s_p + det s_t s_p > 0)."""
+    """J^-1 r, by Cramer's rule (det J = 1 + alpha_t s_t + alpha_p s_p + det s_t s_p > 0),
+    each component one final division (see protector.elastic)."""
     s_t, s_p = slopes
     j_tt, j_pp = 1.0 + hc.alpha_t * s_t, 1.0 + hc.alpha_p * s_p
-    inv_det = 1.0 / (j_tt + hc.alpha_p * s_p + hc.det * s_t * s_p)
-    return ((j_pp * r[0] + hc.inv_pad * s_p * r[1]) * inv_det,
-            (j_tt * r[1] + hc.inv_pad * s_t * r[0]) * inv_det)
+    det_j = j_tt + hc.alpha_p * s_p + hc.det * s_t * s_p
+    return ((j_pp * r[0] + hc.inv_pad * s_p * r[1]) / det_j,
+            (j_tt * r[1] + hc.inv_pad * s_t * r[0]) / det_j)
 
 
 def _solve(cfg, q0, k, p, pc, sc, hc):
