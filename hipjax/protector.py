@@ -188,8 +188,8 @@ def elastic(d, pp, pc=None):
     # F_e = f_y tanh(k dc / f_y) / u + F_e'(dc) (d - dc), u = 1 - dc / D, each
     # output formed by one final division: XLA computes a division once and
     # reads it where it is used, where the products before it would be
-    # recomputed in every fused consumer (with the same form in the stack's
-    # Newton update, the stack's step took 25.5 ns per subject-step against 31.5).
+    # recomputed in every fused consumer of the stack's step (about a fifth of
+    # the step's time; benchmarks/RESULTS.md).
     dc = jnp.minimum(d, pc.cap_depth)
     u = 1.0 - dc * pc.inv_depth
     t = jnp.tanh(pc.k_over_f_y * dc)
