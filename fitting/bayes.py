@@ -634,12 +634,9 @@ def _run_chains(job):
 
     cal, init, key, opt = job
     n = len(next(iter(init.values())))
-    # NUTS on the model's potential (unconstrained space), compiled once: given
-    # the model itself, numpyro would evaluate the model and its gradient op by
-    # op before the first step (several hundred compilations from a cold cache)
-    # to find a start that `init` already gives. The mass matrix is laid out
-    # as numpyro lays it out for a model (one block of the sites in name
-    # order), so the draws are the same as with the model.
+    # Given the model itself, numpyro would first evaluate it and its gradient
+    # op by op (several hundred compilations from a cold cache) to find a
+    # start that `init` already gives; _nuts takes its compiled potential.
     kernel = _nuts(numpyro_model(cal), sorted(init), target_accept=opt["target_accept"],
                    dense_mass=opt["dense_mass"], max_tree_depth=opt["max_tree_depth"])
     mcmc = MCMC(kernel, num_warmup=opt["warmup"], num_samples=opt["draws"], num_chains=n,
