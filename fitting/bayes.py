@@ -36,6 +36,7 @@ import dataclasses
 import functools
 import os
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -597,7 +598,11 @@ def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
     samples = {k: np.concatenate([r[0][k] for r in runs]) for k in runs[0][0]}
     extra = {k: np.concatenate([r[1][k] for r in runs]) for k in runs[0][1]}
     t2 = time.perf_counter()
-    stats = np_summary(samples, prob=0.95)
+    with warnings.catch_warnings():
+        # a site with no spread (one study's zero-sum effect) has an r_hat of
+        # 0/0: NaN in the summary, not a warning to the user
+        warnings.filterwarnings("ignore", "invalid value encountered", RuntimeWarning)
+        stats = np_summary(samples, prob=0.95)
     rows = []
     for name, s in stats.items():
         values = np.atleast_1d(s["mean"])

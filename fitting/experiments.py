@@ -203,20 +203,33 @@ def read(path_or_frame, *, source=None):
 
 def as_cases(experiments):
     """The least-squares cases of experiments (fitting.Problem's input):
-    predict's columns per sex (a mixed group is refused: least squares fits
-    one subject per row), target_peak_N or the range, weight."""
-    bad = experiments["quantity"] != "peak_force"
-    if bad.any():
-        i = int(np.argmax(bad.to_numpy()))
-        raise InputError(f"--method lsq fits peak forces only; row {i + 1} is a "
-                         f"{experiments['quantity'].iloc[i]} (use --method map or nuts)",
-                         column="quantity")
-    mixed = ~experiments["male_fraction"].isin([0.0, 1.0])
-    if mixed.any():
-        i = int(np.argmax(mixed.to_numpy()))
-        raise InputError(f"--method lsq fits one subject per row; row {i + 1} is a mixed "
-                         "group (male_fraction between 0 and 1): use --method map or nuts",
-                         column="male_fraction")
+    predict's columns per sex, target_peak_N or the range, weight. Least
+    squares fits peak forces of single subjects: other rows (attenuations,
+    stiffnesses, mixed groups) are left out with a warning naming them, and
+    a file with none is refused."""
+    left_out = []
+    for name, bad, why in (
+            ("quantity", (experiments["quantity"] != "peak_force").to_numpy(),
+             "not peak forces"),
+            ("male_fraction", (~experiments["male_fraction"].isin([0.0, 1.0])).to_numpy(),
+             "mixed groups (male_fraction between 0 and 1)")):
+        rows = [i + 1 for i in np.flatnonzero(bad) if i + 1 not in
+                {r for _, rs in left_out for r in rs}]
+        if rows:
+            left_out.append((f"row{'s' if len(rows) > 1 else ''} "
+                             f"{', '.join(map(str, rows))} ({why})", rows))
+    keep = np.ones(len(experiments), bool)
+    for _, rows in left_out:
+        keep[np.asarray(rows) - 1] = False
+    if left_out:
+        what = "; ".join(text for text, _ in left_out)
+        if not keep.any():
+            raise InputError(f"--method lsq fits peak forces of single subjects, and no row "
+                             f"is one ({what}): use --method map or nuts",
+                             column="quantity")
+        warnings.warn(f"--method lsq fits peak forces of single subjects; left out {what} "
+                      "(--method map or nuts fits them)", stacklevel=2)
+        experiments = experiments[keep].reset_index(drop=True)
     cases = pd.DataFrame({
         "case_id": experiments["target_id"], "study": experiments["study"],
         "sex": np.where(experiments["male_fraction"] == 1.0, "M", "F"),

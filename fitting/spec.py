@@ -30,7 +30,19 @@ AT_REFERENCE = "stiffness_at_25_"
 def _locate(params, name):
     if name.startswith(AT_REFERENCE) and name[len(AT_REFERENCE):] in ("F", "M"):
         return name
-    return _params_locate(params, name)
+    try:
+        return _params_locate(params, name)
+    except ValueError as err:
+        if not str(err).startswith("unknown parameter"):
+            raise
+        raise ValueError(f"unknown parameter '{name}'; give a group ({', '.join(FIT_GROUPS)}) "
+                         f"or a name: {', '.join(fittable(params))}") from None
+
+
+def fittable(params):
+    """Every name a fit can free: the stiffness at the reference BMI and the
+    set's own parameters."""
+    return [AT_REFERENCE + s for s in "FM"] + sorted(known_names(params))
 
 
 def get(params, name):
@@ -79,6 +91,7 @@ GROUPS = {"stiffness": ("stiffness_at_25_F", "stiffness_exponent_F",
                         "stiffness_at_25_M", "stiffness_exponent_M"),
           "thickness": ("thickness_slope_F", "thickness_intercept_F",
                         "thickness_slope_M", "thickness_intercept_M")}
+FIT_GROUPS = ("stiffness", "damping", "thickness")
 
 
 @dataclasses.dataclass(frozen=True)

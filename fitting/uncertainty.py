@@ -31,13 +31,12 @@ def intervals(problem, result, level=0.95):
     s2 = float(np.sum(w * r**2) / dof) if dof > 0 else np.nan
     jw = j * np.sqrt(w)[:, None]
     info = jw.T @ jw
-    eig = np.linalg.eigvalsh(info)
-    singular = eig.min() <= 1e-12 * max(eig.max(), 1e-300)
+    free = null_loads(info) > NULL_LOAD
     cov = s2 * np.linalg.pinv(info)
     out = {}
     for i, s in enumerate(problem.specs):
         sd = np.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else np.inf
-        if singular and np.abs(np.linalg.pinv(info)[i, i]) > 1e12:
+        if free[i]:
             sd = np.inf
         lo, hi = z[i] - q * sd, z[i] + q * sd
         out[s.name] = (float(s.from_z(lo)), float(s.from_z(hi)))
@@ -52,6 +51,23 @@ def intervals(problem, result, level=0.95):
 AT_BOUND = 1e-3
 WIDE_DECADES = 2.0
 RANK_TOLERANCE = 1e-10
+# A parameter whose unit vector has more than this share (the norm of its
+# projection) in the information matrix's null space is mostly a direction
+# the data do not see: its interval is unbounded and it is named. A parameter
+# with a smaller share is mostly a combination the data fix (the stiffness at
+# BMI 25 of cases at BMI 23: a share of 0.09 beside the free exponent's
+# 0.996), and keeps the interval of that combination.
+NULL_LOAD = 0.3
+
+
+def null_loads(info):
+    """Per parameter, the norm of its unit vector's projection onto the null
+    space of the information matrix (eigenvalues at most RANK_TOLERANCE of
+    the largest): 0 for a parameter the data fix, 1 for one they do not see."""
+    eig, vec = np.linalg.eigh(info)
+    top = max(float(eig.max()), 0.0)
+    null = vec[:, eig <= RANK_TOLERANCE * top] if top > 0 else vec
+    return np.sqrt(np.sum(null**2, axis=1))
 
 
 def identification(problem, result, ci):
@@ -75,12 +91,11 @@ def identification(problem, result, ci):
             notes.append(f"{s.name}: the 95 % interval [{a:.3g}, {b:.3g}] spans more than "
                          "half its allowed range")
     j = np.asarray(problem.jacobian(z)) * np.sqrt(np.asarray(problem.targets.weight))[:, None]
-    eig, vec = np.linalg.eigh(j.T @ j)
-    if eig.max() <= 0 or eig.min() <= RANK_TOLERANCE * eig.max():
-        loads = np.abs(vec[:, 0])
-        names = [problem.specs[i].name for i in np.flatnonzero(loads > 0.3)]
-        notes.append(f"the information matrix is rank deficient: {names} trade off (the data "
-                     "fix a combination of them, not each)")
+    loads = null_loads(j.T @ j)
+    if (loads > NULL_LOAD).any():
+        names = [problem.specs[i].name for i in np.flatnonzero(loads > NULL_LOAD)]
+        notes.append(f"the information matrix is rank deficient: the data fix combinations "
+                     f"of the parameters, not each of {names}")
     return not notes, notes
 
 

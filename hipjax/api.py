@@ -147,8 +147,9 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     if not reached.all():
         rows = (np.flatnonzero(~reached) + 1).tolist()
         warnings.warn(f"end time {t_end or cfg.n_steps * cfg.dt:.3f} s came before the peak of "
-                      f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}; pass a larger "
-                      "t_end", PeakNotReachedWarning, stacklevel=2)
+                      f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}: their peak_force_N "
+                      "is the largest force up to then (hipjax.predict's t_end sets a later "
+                      "end)", PeakNotReachedWarning, stacklevel=2)
         flags.add_rows(np.flatnonzero(~reached), "peak not reached")
     change = None
     if not np.all(res.step_resolved):

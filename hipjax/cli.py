@@ -53,7 +53,7 @@ def _add_plugins(sub, sets):
 def build_parser():
     ap = argparse.ArgumentParser(prog="hipjax", description="Hip impact force in a sideways "
                                  "fall (Lau et al. 2022), differentiable, in JAX.",
-                                 formatter_class=c.Help,
+                                 formatter_class=c.Help, allow_abbrev=False,
                                  epilog=c.examples("hipjax predict --help",
                                                    "hipjax reproduce --output reproduce_out"))
     ap.add_argument("--version", action="version", version=f"hipjax {_version()}")
@@ -125,7 +125,13 @@ def _check_outputs(args):
     the inputs."""
     from hipjax import io, plots
 
-    inputs = [getattr(args, name) for name in ("input", "cases") if getattr(args, name, None)]
+    inputs = [(c.flag(name), getattr(args, name)) for name in ("input", "cases")
+              if getattr(args, name, None)]
+    if str(getattr(args, "parameter_set", None) or "").endswith(".json"):
+        inputs.append(("--parameter-set", args.parameter_set))
+    if getattr(args, "cases", None):
+        inputs = [("--input" if flag == "--cases" else flag, path) for flag, path in inputs]
+    outputs = []
     for name in ("output", "plot", "risk_plot"):
         path = getattr(args, name, None)
         if not path:
@@ -133,10 +139,15 @@ def _check_outputs(args):
         io.check_writable(path)
         if name != "output":
             plots.check_format(path)
-        for given in inputs:
+        for flag, given in inputs:
             if io.same_file(path, given):
-                raise c.InputError(f"--{name.replace('_', '-')} {path} is the input file: "
+                raise c.InputError(f"{c.flag(name)} {path} is the input file ({flag}): "
                                    "write the output elsewhere")
+        for flag, given in outputs:
+            if io.same_file(path, given):
+                raise c.InputError(f"{c.flag(name)} {path} is {flag}'s file too: give each "
+                                   "output its own")
+        outputs.append((c.flag(name), path))
     if getattr(args, "out", None):
         io.check_writable(os.path.join(args.out, "report.md"))
 

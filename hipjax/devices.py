@@ -52,12 +52,15 @@ def _backends_initialized():
     return bool(ask()) if ask is not None else False
 
 
-def initialize_distributed(coordinator_address, num_processes, process_id):
-    """Join a multi-process run (one call per process, before any computation).
-    On CPU the cross-process gather uses gloo collectives."""
+def initialize_distributed(coordinator_address, num_processes, process_id, timeout_s=300):
+    """Join a multi-process run (one call per process, before any computation),
+    waiting at most timeout_s for the others: past it JAX's coordination
+    service ends the process ("Deadline Exceeded"; it cannot be caught). On
+    CPU the cross-process gather uses gloo collectives."""
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=coordinator_address,
-                               num_processes=num_processes, process_id=process_id)
+                               num_processes=num_processes, process_id=process_id,
+                               initialization_timeout=int(timeout_s))
 
 
 def process_slice(n):

@@ -392,6 +392,33 @@ def _check_tissue(subjects, bmi, params, source):
         raise InputError(f"BMI {bmi[i]:.1f} kg/m^2 (mass / height^2) is outside the range "
                          f"hipjax accepts, [{BMI_LIMITS[0]:g}, {BMI_LIMITS[1]:g}]",
                          source=source, row=i + 1, column="mass_kg")
+    # The stiffness a row runs with (the set's power law or the given one,
+    # times the factor) is held to the range a given stiffness is: a set's
+    # coefficient and exponent, each inside its own range, can together give
+    # one no accepted input could.
+    power = types.SimpleNamespace(
+        stiffness_coefficient_kN_per_m=np.asarray(params.stiffness_coefficient_kN_per_m),
+        stiffness_exponent=np.asarray(params.stiffness_exponent))
+    with np.errstate(over="ignore"):
+        k = np.where(subjects.has_tissue_stiffness, subjects.tissue_stiffness_N_per_m,
+                     np.asarray(tissue.stiffness_N_per_m(sex, bmi, power)))
+        k = k * subjects.tissue_stiffness_factor
+    lo, hi, _ = RANGES["tissue_stiffness_N_per_m"]
+    outside = ~((k >= lo) & (k <= hi))
+    if outside.any():
+        i = int(np.argmax(outside))
+        given = bool(subjects.has_tissue_stiffness[i])
+        why = ("the given tissue_stiffness_N_per_m" if given else
+               f"parameter set {params.name}'s stiffness law (coefficient "
+               f"{float(power.stiffness_coefficient_kN_per_m[sex[i]]):.4g} kN/m, exponent "
+               f"{float(power.stiffness_exponent[sex[i]]):.4g} at BMI {bmi[i]:.1f})")
+        factor = float(subjects.tissue_stiffness_factor[i])
+        times = f" times tissue_stiffness_factor {factor:g}" if factor != 1 else ""
+        raise InputError(f"{why}{times} gives a tissue stiffness of "
+                         f"{k[i]:.3g} N/m, outside [{lo:g}, {hi:g}] N/m, the range hipjax "
+                         "computes", source=source, row=i + 1,
+                         column="tissue_stiffness_factor" if times else
+                         "tissue_stiffness_N_per_m" if given else None)
 
 
 # The columns d_peak_d_<name> of predict(gradients=True), one per entry of
@@ -417,7 +444,9 @@ def to_frame(frame, inputs, subjects, floors, flags, params, res):
     out["third_stage_factor"] = np.asarray(inputs.stage3_factor, float)
     rigid = subjects.floor_rigid
     nan = np.full(len(out), np.nan)
-    out["floor_stiffness_N_per_m"] = np.where(rigid, np.inf, subjects.floor_stiffness_N_per_m)
+    # a rigid floor has none of a compliant floor's properties: empty cells
+    # (NaN), as its input row has, so that the output reads back as input
+    out["floor_stiffness_N_per_m"] = np.where(rigid, nan, subjects.floor_stiffness_N_per_m)
     out["floor_thickness_m"] = np.where(rigid, nan, subjects.floor_thickness_m)
     out["floor_mass_kg"] = np.where(rigid, nan, np.asarray(inputs.floor_mass_kg, float))
     out["floor_damping_ratio"] = np.where(rigid, nan, subjects.floor_damping_ratio)

@@ -81,6 +81,9 @@ def check_writable(path):
     path = Path(path)
     if path.is_dir():
         raise InputError("is a folder, not a file", source=path)
+    if path.exists() and not path.is_file():
+        raise InputError("is not a plain file (a device, pipe or socket): an output is "
+                         "written to a file (--json prints to the console)", source=path)
     folder = path.parent
     while not folder.exists():
         if folder == folder.parent:
@@ -92,6 +95,14 @@ def check_writable(path):
     if not os.access(folder, os.W_OK | os.X_OK):
         raise InputError(f"cannot write the output here ({folder} is not writable)",
                          source=path)
+    # os.access says yes to root everywhere (/proc too): a file made and
+    # removed at once is the test that holds
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise InputError(f"cannot write the output here ({folder}: {err.strerror})",
+                         source=path) from None
 
 
 def _umask():

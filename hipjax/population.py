@@ -175,8 +175,17 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     # stiffness and fall with thickness); the softest takes longest.
     lightest = at_floor(stiffness_bounds[1], thickness_bounds[0])[0]
     softest = at_floor(stiffness_bounds[0], thickness_bounds[1])[0]
-    plan = runner.plan(inputs, cfg, derivative="forward",
-                      cover=((lightest, None), (softest, None)))
+    try:
+        plan = runner.plan(inputs, cfg, derivative="forward",
+                          cover=((lightest, None), (softest, None)))
+    except runner.BudgetError as err:
+        raise runner.BudgetError(
+            f"the bounds reach floors the run budget does not cover, the lightest (stiffness "
+            f"{stiffness_bounds[1]:g} N/m, thickness {thickness_bounds[0]:g} m) or the "
+            f"softest (stiffness {stiffness_bounds[0]:g} N/m, thickness "
+            f"{thickness_bounds[1]:g} m): raise the lower thickness bound (--min-thickness-m) "
+            "or the lower stiffness bound (--min-stiffness-N-per-m), or lower the upper "
+            f"ones ({err})") from None
     if not plan.resolved.all():
         raise ValueError(f"thickness_bounds from {thickness_bounds[0]} m with stiffness_bounds "
                          f"up to {stiffness_bounds[1]} N/m reach a floor whose fast mode even "
@@ -415,7 +424,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
            "unprotected": float(np.mean(risk.fracture_probability(bare, strength))),
            "bottomed_out_fraction": float(np.mean(at_optimum.protector_bottomed_out)),
            "on_bound": on_bound, "converged": bool(np.ptp(history[-5:]) <= 1e-6 * history[-1]),
-           "dt_s": float(plan.time_step_s.min()),
+           "time_step_s": float(plan.time_step_s.min()),
            "like": name, "held_fixed": fixed,
            "history": history}
     if grid is not None:

@@ -92,7 +92,7 @@ def test(pads: _protector.ProtectorInputs, names, rig: Rig | None = None, *, vel
         "effective_mass_kg": rig.effective_mass_kg, "pelvic_stiffness_N_per_m":
         rig.stiffness_N_per_m, "unprotected_peak_N": bare, "protected_peak_N": padded,
         "attenuation_percent": 100.0 * (1.0 - padded / bare),
-        "max_protector_compression_mm": 1e3 * res.max_protector_compression_m[:n],
+        "max_protector_compression_m": res.max_protector_compression_m[:n],
         "protector_bottomed_out": res.protector_bottomed_out[:n],
         "peak_reached": res.peak_reached[:n] & res.peak_reached[n:],
     })

@@ -275,8 +275,10 @@ def test_rig_and_protector_commands(tmp_path, capsys):
     bare = m * g + (m * m * g * g + k * m * v * v) ** 0.5
     assert table.unprotected_peak_N.to_numpy() == pytest.approx(bare, rel=1e-6)
     assert (table.attenuation_percent > 0).all() and png.stat().st_size > 1000
-    assert cli.main(["rig", "--protector", "Safehip Sofft"]) == 2
-    assert "Hipsaver" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:  # argparse's, naming the flag
+        cli.main(["rig", "--protector", "Safehip Sofft"])
+    assert refused.value.code == 2
+    assert "argument --protector: unknown protector" in capsys.readouterr().err
     assert cli.main(["rig", "--pad-thickness-m", "0.015"]) == 2
     assert "--pad-stiffness-N-per-m" in capsys.readouterr().err
     risk_png = tmp_path / "risk.png"

@@ -177,7 +177,15 @@ def test_an_unidentified_fit_says_so(tmp_path, capsys):
                      "--output", str(out)]) == 0
     report = __import__("json").loads(out.read_text())
     assert report["identified"] is False
-    assert any("stiffness_exponent" in w for w in report["warnings"])
+    # both sexes' exponents are named, each with an unbounded interval
+    # (the data cannot move them), while the stiffness at BMI 25 keeps a
+    # finite one
+    rank = next(w for w in report["warnings"] if "rank deficient" in w)
+    assert "stiffness_exponent_F" in rank and "stiffness_exponent_M" in rank
+    # (JSON writes an unbounded end as null)
+    for s in "FM":
+        assert report["ci95"][f"stiffness_exponent_{s}"] == [None, None]
+        assert all(np.isfinite(report["ci95"][f"stiffness_at_25_{s}"]))
     assert not any("stiffness_at_25" in w for w in report["warnings"])
     printed = capsys.readouterr().out
     assert "stiffness_at_25_F" in printed and "identified: False" in printed

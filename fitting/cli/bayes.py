@@ -38,13 +38,7 @@ def run(args):
     except ImportError:
         raise hipjax.InputError("--method map and nuts need numpyro: pip install "
                                 "'hipjax[bayes]'") from None
-    import warnings
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        targets = experiments.read(args.cases)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    targets = experiments.read(args.cases)
     base = hipjax.load_parameter_set(args.parameter_set or "lau2022")
     cal = bayes.prepare(targets, base, law=args.law, contact=args.contact,
                         inputs=bool(args.inputs))

@@ -81,6 +81,12 @@ def run(args):
 
     if args.template:
         from fitting import experiments
+
+        extra = [name for name, value in (("--input", args.cases), ("--output", args.output))
+                 if value]
+        if extra:
+            raise InputError(f"{' '.join(extra)}: not used with --template (it writes the "
+                             "template and stops)")
         from hipjax import io
 
         experiments.write_template(args.template)
@@ -94,10 +100,22 @@ def run(args):
     if refused:
         names = " ".join("--" + f.replace("_", "-") for f in refused)
         raise InputError(f"{names}: not used by --method {args.method}")
-    if args.method in ("map", "nuts"):
-        from fitting.cli import bayes as cli_bayes
+    from hipjax.commands import _common
 
-        return cli_bayes.run(args)
-    from fitting.cli import lsq as cli_fit
+    loggers = []
+    if args.method == "nuts":
+        try:
+            import arviz
 
-    return cli_fit.run(args)
+            loggers.append(arviz._log)  # ArviZ's own Logger, not in logging's registry
+        except (ImportError, AttributeError):
+            pass
+    # every warning as `warning: ...` when it is raised, ArviZ's log too
+    with _common.printed_warnings(loggers=loggers):
+        if args.method in ("map", "nuts"):
+            from fitting.cli import bayes as cli_bayes
+
+            return cli_bayes.run(args)
+        from fitting.cli import lsq as cli_fit
+
+        return cli_fit.run(args)

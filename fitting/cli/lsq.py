@@ -51,14 +51,17 @@ def run(args):
     if not args.fit:
         raise hipjax.InputError("--method lsq needs at least one --fit (stiffness, damping, "
                                 "thickness or a parameter name)")
-    with _printed():
-        table = experiments.read(args.cases)
+    table = experiments.read(args.cases)
     cases = experiments.as_cases(table)
     params = hipjax.load_parameter_set(args.parameter_set or "lau2022")
     if args.bmi_classes:
         params = with_scheme(params, args.bmi_classes)
     # Problem turns the --fit names and groups into specs (damping: the classes
     # that hold a case, on a WHO-class table if the set has none).
+    try:
+        _spec.expand_groups(params, args.fit)
+    except ValueError as err:
+        raise hipjax.InputError(f"--fit: {err}") from None
     problem = Problem(cases, params, list(args.fit), loss=args.loss or "relative",
                       target_column="target_peak_N")
     params, names = problem.params, problem.names
@@ -82,7 +85,7 @@ def run(args):
     warnings = notes + _warnings(names, problem, t_peak, ci, result.z)
     t = problem.targets
     residuals = pd.DataFrame({
-        "target_id": table["target_id"], "study": table["study"], "quantity": "peak_force",
+        "target_id": cases["case_id"], "study": cases["study"], "quantity": "peak_force",
         "measured": np.where(t.is_range, np.nan, np.asarray(t.peak_N)),
         "measured_low": np.where(t.is_range, np.asarray(t.low_N), np.nan),
         "measured_high": np.where(t.is_range, np.asarray(t.high_N), np.nan),
@@ -110,22 +113,6 @@ def run(args):
     }
     write_results(report, residuals, args, _parity)
     return 0
-
-
-class _printed:
-    """Python warnings inside printed as `warning: ...`."""
-
-    def __enter__(self):
-        import warnings
-
-        self._catch = warnings.catch_warnings(record=True)
-        self._caught = self._catch.__enter__()
-        warnings.simplefilter("always")
-
-    def __exit__(self, *exc):
-        self._catch.__exit__(*exc)
-        for w in self._caught:
-            print(f"warning: {w.message}", file=sys.stderr)
 
 
 def _print_table(names, parameters, ci, identified):

@@ -28,6 +28,9 @@ class Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFo
 
     def _get_help_string(self, action):
         text = action.help or ""
+        valid = getattr(action.type, "valid", None)
+        if valid:
+            text += f"; valid {valid}"
         if action.default is None or action.default is False or \
                 action.default is argparse.SUPPRESS or "%(default)" in text:
             return text
@@ -39,9 +42,11 @@ def examples(*lines):
 
 
 def make_parser(sub, name, help, *example_lines):
-    """A subcommand's parser in hipjax's style (with --debug)."""
+    """A subcommand's parser in hipjax's style (with --debug). Flags are
+    matched whole: an abbreviation (argparse's default) would let `--n 10`
+    mean `--num-processes 10`."""
     p = sub.add_parser(name, help=help, description=help, formatter_class=Help,
-                       epilog=examples(*example_lines))
+                       epilog=examples(*example_lines), allow_abbrev=False)
     p.add_argument("--debug", action="store_true",
                    help="on an unexpected error, print the full traceback")
     return p
@@ -51,9 +56,44 @@ def flag(name):
     return "--" + name.replace("_", "-")
 
 
+class _Default:
+    """A flag's default marked as one (it prints and computes as its value),
+    so that a command can tell a flag the user gave from one left alone."""
+
+
+def default(value):
+    """value marked as a default (`given` answers False for it)."""
+    kind = type(value)
+    marked = type(f"Default{kind.__name__.title()}", (_Default, kind), {})
+    return marked(value)
+
+
+def given(args, name):
+    """Whether the user gave flag `name` (its value is not a marked default
+    and not None)."""
+    value = getattr(args, name, None)
+    return value is not None and not isinstance(value, _Default)
+
+
+def only_without_input(args, *names):
+    """InputError naming the default cohort's flags given with --input (they
+    would be ignored)."""
+    if not getattr(args, "input", None):
+        return
+    extra = [name for name in names if given(args, name)]
+    if extra:
+        verb = "shapes" if len(extra) == 1 else "shape"
+        raise InputError(f"{' '.join(flag(n) for n in extra)}: {verb} the default cohort "
+                         "only, and --input gives the cohort (put it in the CSV's columns)")
+
+
 def number(lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False):
     """An argparse type: a finite number (a whole one with integer) in
     [lo, hi] (open where said); argparse names the flag in the error."""
+    left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+    valid = (f"{left}{'-inf' if lo is None else f'{lo:g}'}, "
+             f"{'inf' if hi is None else f'{hi:g}'}{right}")
+
     def parse(text):
         try:
             value = float(text)
@@ -68,21 +108,54 @@ def number(lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False):
         below = lo is not None and (value <= lo if lo_open else value < lo)
         above = hi is not None and (value >= hi if hi_open else value > hi)
         if below or above:
-            left = "(" if lo_open else "["
-            right = ")" if hi_open else "]"
-            raise argparse.ArgumentTypeError(
-                f"{text} is outside {left}{'-inf' if lo is None else f'{lo:g}'}, "
-                f"{'inf' if hi is None else f'{hi:g}'}{right}")
+            raise argparse.ArgumentTypeError(f"{text} is outside {valid}")
         return value
     parse.__name__ = "integer" if integer else "number"
+    parse.valid = ("whole number in " if integer else "") + valid
+    parse.bounds = (lo, hi, lo_open, hi_open)
     return parse
 
 
-def ordered(args, low, high):
-    """InputError naming both flags unless --low < --high."""
+def ordered(args, low, high, low_flag, high_flag):
+    """InputError naming both flags unless args.low < args.high."""
     a, b = getattr(args, low), getattr(args, high)
     if a is not None and b is not None and not a < b:
-        raise InputError(f"{flag(low)} {a:g} must be below {flag(high)} {b:g}")
+        raise InputError(f"{low_flag} {a:g} must be below {high_flag} {b:g}")
+
+
+def floor_name(*extra):
+    """An argparse type: a floor of data/floors.csv (any case), or one of
+    `extra` ('all', 'custom'); argparse names the flag in the error."""
+    def parse(text):
+        from hipjax import data
+
+        known = list(data.load_floors().floor)
+        name = text.strip().lower()
+        if name not in known and name not in extra:
+            raise argparse.ArgumentTypeError(
+                f"unknown floor '{text}'; floors are {', '.join(known + list(extra))}")
+        return name
+    parse.__name__ = "floor"
+    return parse
+
+
+def protector_name(*extra):
+    """An argparse type: a protector of data/protector_models.csv (any case,
+    returned as the catalogue spells it), or one of `extra` ('none')."""
+    def parse(text):
+        from hipjax import protector
+
+        known = {k.lower(): k for k in protector.catalogue()}
+        name = text.strip()
+        if name.lower() in extra:
+            return name.lower()
+        if name.lower() not in known:
+            raise argparse.ArgumentTypeError(
+                f"unknown protector '{text}'; protectors are "
+                f"{', '.join(list(extra) + list(known.values()))}")
+        return known[name.lower()]
+    parse.__name__ = "protector"
+    return parse
 
 
 def add_law_flags(p):
@@ -106,23 +179,95 @@ def law_options(args):
 MAX_SUBJECTS = 5_000_000
 
 
-def add_subjects(p, default, what="cohort size of the default cohort (without --input)"):
-    p.add_argument("--subjects", type=number(1, MAX_SUBJECTS, integer=True), default=default,
-                   help=what)
+def add_subjects(p, size, what="cohort size of the default cohort (without --input)"):
+    p.add_argument("--subjects", type=number(1, MAX_SUBJECTS, integer=True),
+                   default=default(size), help=what)
+
+
+# The budget of the commands that simulate a cohort many times (floor and
+# protector design: one forward-mode pass per optimiser step, and one per
+# grid point): at most MAX_DESIGN_WORK subject-passes (cohort size x passes),
+# about two hours on the 2-core reference machine (1,300 subject-passes a
+# second measured for floor design at 20,000 subjects; docs/limits.md).
+MAX_DESIGN_WORK = 10_000_000
+
+
+def check_design_work(subjects, passes, what):
+    """InputError unless subjects x passes fits MAX_DESIGN_WORK, naming what
+    drives it and the largest cohort that fits."""
+    work = int(subjects) * int(passes)
+    if work > MAX_DESIGN_WORK:
+        raise InputError(
+            f"{int(subjects):,} subjects x {int(passes):,} passes ({what}) = {work:.3g} "
+            f"simulations of a subject, over the budget of {MAX_DESIGN_WORK:.0e} (about two "
+            f"hours on a 2-core machine): the largest cohort at these passes is "
+            f"{MAX_DESIGN_WORK // int(passes):,} (--subjects, or the --input CSV's rows), or "
+            "take fewer --steps")
+
+
+def memory_budget_bytes():
+    """Half the machine's physical memory: what one command may plan to hold."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 1024**3
 
 
 @contextlib.contextmanager
-def printed_warnings():
-    """Python warnings raised inside, printed as `warning: ...` (once each)."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        yield
+def printed_warnings(loggers=()):
+    """Python warnings raised inside, printed as `warning: ...` when raised
+    (once each; a library's named: `warning: numpyro: ...`), and the
+    warnings of the given loggers (names, or Logger objects: ArviZ's is not
+    in logging's registry) printed the same way."""
+    import logging
+
     seen = set()
-    for w in caught:
-        text = str(w.message)
+
+    def say(text):
         if text not in seen:
             seen.add(text)
             warn(text)
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        origin = _library(filename)
+        if origin and issubclass(category, (DeprecationWarning, PendingDeprecationWarning,
+                                            FutureWarning)):
+            return  # a library's notice to its developers, not to hipjax's users
+        say(f"{origin}: {message}" if origin else str(message))
+
+    class Handler(logging.Handler):
+        def emit(self, record):
+            say(f"{record.name}: {record.getMessage()}")
+
+    saved = []
+    for name in loggers:
+        log = name if isinstance(name, logging.Logger) else logging.getLogger(name)
+        saved.append((log, log.handlers[:], log.propagate))
+        log.handlers[:] = [Handler(logging.WARNING)]
+        log.propagate = False
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = show
+            yield
+    finally:
+        for log, handlers, propagate in saved:
+            log.handlers[:] = handlers
+            log.propagate = propagate
+
+
+def _library(filename):
+    """The top-level package a warning came from, unless it is hipjax's own."""
+    import os
+
+    parts = os.path.normpath(str(filename)).split(os.sep)
+    if "site-packages" in parts:
+        top = parts[parts.index("site-packages") + 1] if parts[-1] != "site-packages" else ""
+        top = top.removesuffix(".py")
+        return "" if top in ("hipjax", "fitting") else top
+    return ""
 
 
 def warn(text):

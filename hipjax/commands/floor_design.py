@@ -25,14 +25,14 @@ def add(sub, sets):
     d.add_argument("--objective", default="mean", choices=["mean", "quantile"], type=str.lower,
                    help="minimise the cohort's mean peak or a quantile of it")
     d.add_argument("--quantile", type=c.number(0.0, 1.0, lo_open=True, hi_open=True),
-                   default=0.95, help="the quantile, with --objective quantile")
+                   default=c.default(0.95), help="the quantile, with --objective quantile")
     d.add_argument("--max-deflection-fraction", type=c.number(0.0, 1.0, lo_open=True),
                    default=0.5, help="the constraint: no subject's floor deflection beyond this "
                    "fraction of the floor's thickness (an assumption of hipjax)")
     d.add_argument("--steps", type=c.number(1, 10_000, integer=True), default=150,
                    help="optimiser steps (over the augmented Lagrangian's rounds)")
     d.add_argument("--parameter-set", default=None, help=sets)
-    d.add_argument("--seed", type=c.number(0, None, integer=True), default=0,
+    d.add_argument("--seed", type=c.number(0, None, integer=True), default=c.default(0),
                    help="random seed of the default cohort")
     d.add_argument("--output", help="JSON file to write")
     d.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -44,9 +44,19 @@ def add(sub, sets):
 def run(args):
     from hipjax import plots, population
 
-    c.ordered(args, "min_stiffness", "max_stiffness")
-    c.ordered(args, "min_thickness", "max_thickness")
+    c.ordered(args, "min_stiffness", "max_stiffness", "--min-stiffness-N-per-m",
+              "--max-stiffness-N-per-m")
+    c.ordered(args, "min_thickness", "max_thickness", "--min-thickness-m",
+              "--max-thickness-m")
+    c.only_without_input(args, "subjects", "seed")
+    if args.objective != "quantile" and c.given(args, "quantile"):
+        raise c.InputError("--quantile: used with --objective quantile only (the objective "
+                           f"is the {args.objective})")
+    if not args.input:
+        c.check_design_work(args.subjects, args.steps, "--steps")
     frame = c.cohort_input(args, ("floor",))
+    if frame is not None:
+        c.check_design_work(len(frame), args.steps, "--steps")
     if frame is None:
         frame = population.cohort(args.subjects, seed=args.seed)
     with c.printed_warnings():

@@ -22,14 +22,15 @@ def add(sub, sets):
                    "columns are replaced by --floor and --protector); default: the default "
                    "cohort")
     c.add_subjects(p, 100_000)
-    p.add_argument("--floor", action="append", default=None, type=str.lower,
+    p.add_argument("--floor", action="append", default=None, type=c.floor_name("all"),
                    help="a floor name, repeatable, or 'all' (all if not given)")
-    p.add_argument("--male-fraction", type=c.number(0.0, 1.0), default=0.5,
+    p.add_argument("--male-fraction", type=c.number(0.0, 1.0), default=c.default(0.5),
                    help="share of men in the default cohort")
-    p.add_argument("--fall", default="jackknife", choices=["jackknife", "pointmass", "video"],
-                   type=str.lower, help="fall model of every subject of the default cohort")
-    p.add_argument("--drop-height-m", type=c.number(0.0, 2.0, lo_open=True), default=0.05,
-                   help="drop height of a pointmass fall (m)")
+    p.add_argument("--fall", default=None, choices=["jackknife", "pointmass", "video"],
+                   type=str.lower, help="fall model of every subject of the default cohort "
+                   "(jackknife if not given)")
+    p.add_argument("--drop-height-m", type=c.number(0.0, 2.0, lo_open=True),
+                   default=c.default(0.05), help="drop height of a pointmass fall (m)")
     p.add_argument("--threshold-N", dest="threshold_n", type=c.number(0.0, 1e6, lo_open=True),
                    default=None, help="report the fraction of peaks above this force (N)")
     p.add_argument("--parameter-set", default=None, help=sets)
@@ -37,39 +38,68 @@ def add(sub, sets):
                    help="subjects per device per call (sized to the cache if not given)")
     p.add_argument("--devices", type=c.number(1, 256, integer=True), default=None,
                    help="CPU devices (one per core if not given)")
-    p.add_argument("--seed", type=c.number(0, None, integer=True), default=0,
+    p.add_argument("--seed", type=c.number(0, None, integer=True), default=c.default(0),
                    help="random seed of the default cohort")
     p.add_argument("--output", help="CSV of the per-floor summary")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--protector", action="append", default=None,
+    p.add_argument("--protector", action="append", default=None, type=c.protector_name("none"),
                    help="'none' or a protector of data/protector_models.csv, repeatable "
                         "(none if not given); every floor is run with each")
     c.add_pad_flags(p, "a custom protector run beside the others")
     p.add_argument("--plot", help="PNG violin plot of the peaks per floor (and protector)")
     p.add_argument("--risk-plot", help="PNG of the fracture probability against BMI, by floor "
                    "and protector")
-    p.add_argument("--coordinator", default="127.0.0.1:47701",
+    p.add_argument("--coordinator", default=c.default("127.0.0.1:47701"),
                    help="multi-host: address of process 0 (host:port)")
     p.add_argument("--num-processes", type=c.number(1, 1024, integer=True), default=1,
                    help="multi-host: process count")
     p.add_argument("--process-id", type=c.number(0, 1023, integer=True), default=0,
                    help="multi-host: this process")
+    p.add_argument("--join-timeout-s", type=c.number(1, 3600, integer=True), default=120,
+                   help="multi-host: how long to wait for the other processes to join")
     c.add_law_flags(p)
     p.set_defaults(func=run, before_jax=before_jax)
+
+
+BYTES_IN_FLIGHT = 1024
 
 
 def before_jax(args):
     """Devices are asked for before JAX starts."""
     from hipjax import devices
 
+    if args.chunk_size is not None:
+        # each device holds its chunk's subjects while it runs (about 400 bytes
+        # each measured at 200,000 a chunk; BYTES_IN_FLIGHT allows for the
+        # outputs and a margin)
+        count = args.devices or os.cpu_count()
+        need = count * args.chunk_size * BYTES_IN_FLIGHT
+        budget = c.memory_budget_bytes()
+        if need > budget:
+            from hipjax.errors import InputError
+
+            raise InputError(
+                f"--chunk-size {args.chunk_size:,} on {count} devices holds "
+                f"{count * args.chunk_size:,} subjects at once, about {need / 1024**3:.1f} GiB, "
+                f"over the budget of {budget / 1024**3:.1f} GiB (half this machine's memory): "
+                f"the largest chunk that fits is {budget // (count * BYTES_IN_FLIGHT):,}")
     devices.use_all_cores(args.devices or os.cpu_count())
     if args.process_id >= args.num_processes:
         from hipjax.errors import InputError
 
         raise InputError(f"--process-id {args.process_id} must be below --num-processes "
                          f"{args.num_processes}")
+    if args.num_processes == 1 and c.given(args, "coordinator"):
+        from hipjax.errors import InputError
+
+        raise InputError("--coordinator: used with --num-processes above 1 only")
     if args.num_processes > 1:
-        devices.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        c.warn(f"process {args.process_id} of {args.num_processes}: waiting up to "
+               f"{args.join_timeout_s} s (--join-timeout-s) for the others to join at "
+               f"{args.coordinator}; each runs this command with its own --process-id "
+               f"0-{args.num_processes - 1}, and without them the run stops")
+        devices.initialize_distributed(args.coordinator, args.num_processes, args.process_id,
+                                       args.join_timeout_s)
 
 
 def run(args):
@@ -78,12 +108,17 @@ def run(args):
     from hipjax import plots, population
 
     floors = None if args.floor in (None, ["all"]) else args.floor
+    c.only_without_input(args, "subjects", "male_fraction", "seed", "fall", "drop_height_m")
+    fall = args.fall or "jackknife"
+    if fall != "pointmass" and c.given(args, "drop_height_m"):
+        raise c.InputError(f"--drop-height-m: used by a pointmass fall only (--fall pointmass), "
+                         f"and this cohort's fall is {fall}")
     frame = c.cohort_input(args, ("floor", "protector"))
     if frame is None:
         frame = population.cohort(args.subjects, male_fraction=args.male_fraction,
-                                  seed=args.seed, fall=args.fall)
-        if args.fall == "pointmass":
-            frame["drop_height_m"] = args.drop_height_m
+                                  seed=args.seed, fall=fall)
+        if fall == "pointmass":
+            frame["drop_height_m"] = float(args.drop_height_m)
     protectors = list(args.protector or ([] if c.custom_pad(args) else ["none"]))
     pad = c.custom_pad(args)
     if pad:

@@ -124,6 +124,8 @@ def flag_errors():
     except InputError as err:
         if err.source == "flags" and err.column:
             raise InputError(f"{c.flag(err.column)}: {err.detail}") from None
+        if err.source == "flags":
+            raise InputError(err.detail) from None
         raise
 
 

@@ -15,7 +15,7 @@ def add(sub, sets):
     e.add_argument("--input", help="CSV cohort (predict's columns; its floor and protector "
                    "columns are replaced); default: the default cohort, standing falls")
     c.add_subjects(e, 16)
-    e.add_argument("--floor", default="rigid", type=str.lower,
+    e.add_argument("--floor", default="rigid", type=c.floor_name(),
                    help="the floor every subject falls on")
     e.add_argument("--min-thickness-m", dest="min_thickness",
                    type=c.number(0.0, 0.1, lo_open=True), default=0.004, help="thinnest pad (m)")
@@ -28,7 +28,7 @@ def add(sub, sets):
     e.add_argument("--max-stiffness-N-per-m", dest="max_stiffness",
                    type=c.number(100.0, 1e8), default=2e6,
                    help="highest initial pad stiffness (N/m)")
-    e.add_argument("--like", default="Safehip Soft",
+    e.add_argument("--like", default="Safehip Soft", type=c.protector_name(),
                    help="the catalogue protector whose other properties (plateau, load share, "
                    "mass, densification strain, damping) the pad keeps")
     c.add_pad_flags(e, "instead of --like's")
@@ -37,7 +37,7 @@ def add(sub, sets):
     e.add_argument("--grid", type=c.number(2, 50, integer=True), default=None,
                    help="also evaluate an N x N grid over the bounds (the check)")
     e.add_argument("--parameter-set", default=None, help=sets)
-    e.add_argument("--seed", type=c.number(0, None, integer=True), default=0,
+    e.add_argument("--seed", type=c.number(0, None, integer=True), default=c.default(0),
                    help="random seed of the default cohort")
     e.add_argument("--output", help="JSON file to write")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -50,14 +50,23 @@ def add(sub, sets):
 def run(args):
     from hipjax import plots, population
 
-    c.ordered(args, "min_thickness", "max_thickness")
-    c.ordered(args, "min_stiffness", "max_stiffness")
+    c.ordered(args, "min_thickness", "max_thickness", "--min-thickness-m",
+              "--max-thickness-m")
+    c.ordered(args, "min_stiffness", "max_stiffness", "--min-stiffness-N-per-m",
+              "--max-stiffness-N-per-m")
     if args.pad_thickness_m is not None or args.pad_stiffness_N_per_m is not None:
         from hipjax.errors import InputError
 
         raise InputError("--pad-thickness-m and --pad-stiffness-N-per-m are what the design "
                          "chooses: give their bounds instead (--min-thickness-m, ...)")
+    c.only_without_input(args, "subjects", "seed")
+    passes = args.steps + (args.grid**2 if args.grid else 0)
+    what = "--steps" + (" plus --grid squared" if args.grid else "")
+    if not args.input:
+        c.check_design_work(args.subjects, passes, what)
     frame = c.cohort_input(args, ("floor", "protector"))
+    if frame is not None:
+        c.check_design_work(len(frame), passes, what)
     if frame is None:
         frame = population.cohort(args.subjects, seed=args.seed)
     pad = {field: getattr(args, dest) for dest, field, _ in c.pad_flags()

@@ -11,7 +11,7 @@ def add(sub, sets):
                       "hipjax rig --protector 'Safehip Soft' --plot rig.png",
                       "hipjax rig --pad-thickness-m 0.016 --pad-stiffness-N-per-m 1e6 "
                       "--pad-plateau-force-N 2000 --velocity-m-s 2")
-    t.add_argument("--protector", action="append",
+    t.add_argument("--protector", action="append", type=c.protector_name(),
                    help="a protector of data/protector_models.csv, repeatable (all of them if "
                    "neither this nor a custom pad is given)")
     c.add_pad_flags(t)
@@ -64,12 +64,14 @@ def run(args):
     with c.printed_warnings():
         table, curves = rig.test(pads, names, the_rig, trajectory=bool(args.plot))
     view = table[["protector", "unprotected_peak_N", "protected_peak_N", "attenuation_percent",
-                  "max_protector_compression_mm", "protector_bottomed_out"]]
+                  "max_protector_compression_m", "protector_bottomed_out"]]
     if not args.json:
         print(f"rig: {the_rig.velocity_m_s:g} m/s, {the_rig.effective_mass_kg:g} kg, "
               f"{the_rig.stiffness_N_per_m / 1e3:g} kN/m, damping {the_rig.damping_N_s_per_m:g} "
               "N s/m (consensus: 3.4 m/s, 22-33 kg, 39-55 kN/m)")
-    c.print_table(table, args, view.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
+    c.print_table(table, args, view.to_string(
+        index=False, float_format=lambda v: f"{v:.1f}",
+        formatters={"max_protector_compression_m": lambda v: f"{v:.4f}"}))
     for row in table.itertuples():
         if row.protector_bottomed_out:
             c.warn(f"{row.protector}: the pad bottomed out (past the range of its law)")

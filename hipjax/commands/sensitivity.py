@@ -19,7 +19,7 @@ def add(sub, sets):
     s.add_argument("--json", action="store_true", help="print the mean elasticities as JSON")
     s.add_argument("--plot", help="PNG tornado plot of the mean elasticities")
     s.add_argument("--parameter-set", default=None, help=sets)
-    s.add_argument("--protector", default=None, type=str,
+    s.add_argument("--protector", default=None, type=c.protector_name("none"),
                    help="a protector of data/protector_models.csv for rows without a "
                    "`protector` cell (none if not given)")
     c.add_law_flags(s)

@@ -25,7 +25,7 @@ def add(sub, sets):
     g.add_argument("--fall", default="jackknife", type=str.lower,
                    choices=["jackknife", "pointmass", "given", "video"],
                    help="fall model (varied velocity or effective mass override it)")
-    g.add_argument("--floor", default="rigid", type=str.lower,
+    g.add_argument("--floor", default="rigid", type=c.floor_name("custom"),
                    help="floor name, for every sample")
     g.add_argument("--base-samples", type=c.number(16, 1_000_000, integer=True), default=2000,
                    help="base sample size N (N (d + 2) simulations for d varied inputs)")
@@ -56,6 +56,10 @@ def run(args):
     dist = dict(_distribution(t) for t in args.vary)
     if len(dist) < len(args.vary):
         raise InputError("--vary names an input twice")
+    missing = [k for k in ("floor_stiffness_N_per_m", "floor_thickness_m") if k not in dist]
+    if args.floor == "custom" and missing:
+        raise InputError(f"--floor custom: vary its {' and '.join(missing)} too (--vary "
+                         f"{missing[0]}=uniform:A,B), or name a catalogue floor")
     try:
         base = {"sex": args.sex, "floor": args.floor, "fall": args.fall}
         for column, value in (("height_m", args.height_m), ("mass_kg", args.mass_kg)):
