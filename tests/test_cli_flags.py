@@ -43,6 +43,19 @@ def test_an_abbreviated_flag_is_refused_not_guessed(capsys):
      "--min-stiffness-N-per-m 3e+06 must be below --max-stiffness-N-per-m 2e+06"),
     (("sobol", "--vary", "mass_kg=uniform:50,80", "--floor", "custom"),
      "--floor custom: vary its floor_stiffness_N_per_m and floor_thickness_m"),
+    # options that would be ignored
+    (("floor-design", "--quantile", "0.9"), "--quantile: used with --objective quantile only"),
+    (("population", "--subjects", "10", "--drop-height-m", "0.3"),
+     "--drop-height-m: used by a pointmass fall only"),
+    (("population", "--coordinator", "10.0.0.1:1234"),
+     "--coordinator: used with --num-processes above 1 only"),
+    # the budget, before anything is built: 5e6 x 150 optimiser passes
+    (("floor-design", "--subjects", "5000000"),
+     "the largest cohort at these passes is 66,666"),
+    (("protector-design", "--subjects", "100000", "--grid", "20"),
+     "100,000 subjects x 480 passes (--steps plus --grid squared)"),
+    (("population", "--devices", "256", "--chunk-size", "1000000"),
+     "--chunk-size 1,000,000 on 256 devices holds 256,000,000 subjects at once"),
 ])
 def test_a_bad_flag_is_named_as_written(capsys, argv, words):
     assert words in refused(capsys, *argv)
@@ -71,3 +84,35 @@ def test_warnings_print_one_way(capsys):
                    "warning: somelib: Shape validation failed"]
     # the logger is given back as it was
     assert len(log.handlers) == 1 and isinstance(log.handlers[0], logging.StreamHandler)
+
+
+def test_inputs_that_would_be_ignored_or_overwritten_are_refused(tmp_path, capsys):
+    cohort = tmp_path / "cohort.csv"
+    cohort.write_text("sex,height_m,mass_kg\nF,1.6,60\n")
+    assert "--subjects --seed: shape the default cohort only" in refused(
+        capsys, "floor-design", "--input", str(cohort), "--subjects", "10", "--seed", "3")
+    assert "--male-fraction: shapes the default cohort only" in refused(
+        capsys, "population", "--input", str(cohort), "--male-fraction", "0.3")
+    assert "--input: not used with --template" in refused(
+        capsys, "fit", "--template", str(tmp_path / "t.csv"), "--input", str(cohort))
+    fit = tmp_path / "fit.json"
+    fit.write_text('{"parameter_set_base": "lau2022", "parameters": {}}')
+    subject = ("predict", "--sex", "F", "--height-m", "1.6", "--mass-kg", "60")
+    assert "is the input file (--parameter-set)" in refused(
+        capsys, *subject, "--parameter-set", str(fit), "--output", str(fit))
+    assert "--plot " + str(tmp_path / "x.png") + " is --output's file too" in refused(
+        capsys, *subject, "--output", str(tmp_path / "x.png"), "--plot", str(tmp_path / "x.png"))
+    assert "is not a plain file" in refused(capsys, *subject, "--output", "/dev/null")
+    assert not (tmp_path / "x.png").exists() and not (tmp_path / "t.csv").exists()
+
+
+def test_a_parameter_set_whose_law_leaves_the_stiffness_range_is_refused(tmp_path, capsys):
+    # each value inside its own range (exponent in [-5, 5]), together a
+    # stiffness of 1.4e13 N/m at BMI 23.4: 1936 kN/m x 23.4^5 (Lau et al.'s
+    # coefficient), which no given stiffness could be
+    fit = tmp_path / "steep.json"
+    fit.write_text('{"parameter_set_base": "lau2022", "parameters": '
+                   '{"stiffness_exponent_F": 5}}')
+    line = refused(capsys, "predict", "--sex", "F", "--height-m", "1.6", "--mass-kg", "60",
+                   "--parameter-set", str(fit))
+    assert "gives a tissue stiffness of 1.37e+13 N/m, outside [100, 1e+07]" in line
