@@ -35,6 +35,7 @@ cheaper than reverse mode through a 3,000-step scan (benchmarks/bayes.py).
 import dataclasses
 import functools
 import os
+import sys
 import time
 import warnings
 
@@ -509,9 +510,11 @@ class Posterior:
         return x.reshape((-1,) + x.shape[2:])
 
 
-def map_fit(cal, *, steps=200, predict=None):
+def map_fit(cal, *, steps=200, predict=None, progress=False):
     """The posterior mode by L-BFGS (optax) in numpyro's unconstrained space:
-    the fast path, and the sampler's start. Returns {site: value}."""
+    the fast path, and the sampler's start. Returns {site: value}. progress:
+    print the iteration and the negative log density on stderr (at most
+    every two seconds, from inside the compiled loop)."""
     import optax
     from numpyro.infer import init_to_median
     from numpyro.infer.util import initialize_model
@@ -529,9 +532,20 @@ def map_fit(cal, *, steps=200, predict=None):
     def fun(x):
         return potential(unravel(x))
 
+    shown = [time.perf_counter()]
+
+    def show(count, value):
+        now = time.perf_counter()
+        if now - shown[0] >= 2.0:
+            shown[0] = now
+            print(f"map: L-BFGS iteration {int(count)}, -log density {float(value):.6g}",
+                  file=sys.stderr, flush=True)
+
     def body(carry):
         x, state = carry
         value, grad = optax.value_and_grad_from_state(fun)(x, state=state)
+        if progress:
+            jax.debug.callback(show, optax.tree_utils.tree_get(state, "count"), value)
         updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=fun)
         return optax.apply_updates(x, updates), state
 
@@ -540,7 +554,15 @@ def map_fit(cal, *, steps=200, predict=None):
         grad = optax.tree_utils.tree_get(carry[1], "grad")
         return (count == 0) | ((count < steps) & (optax.tree_utils.tree_norm(grad) >= 1e-6))
 
-    x, _ = jax.jit(lambda x0: jax.lax.while_loop(running, body, (x0, opt.init(x0))))(flat)
+    if progress:
+        print("map: compiling the posterior's log density and its gradient...",
+              file=sys.stderr, flush=True)
+    x, state = jax.jit(lambda x0: jax.lax.while_loop(running, body, (x0, opt.init(x0))))(flat)
+    if progress:
+        count = int(optax.tree_utils.tree_get(state, "count"))
+        norm = float(optax.tree_utils.tree_norm(optax.tree_utils.tree_get(state, "grad")))
+        print(f"map: L-BFGS done after {count} iterations (|gradient| {norm:.2g})",
+              file=sys.stderr, flush=True)
     if not np.all(np.isfinite(np.asarray(x))):
         raise ValueError("the MAP fit ended on non-finite values: the posterior's gradient is "
                          "not finite at its start (the prior median) or along the way")

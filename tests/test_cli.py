@@ -317,8 +317,11 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     assert cli.main(["fit", "--method", "map", "--contact", "hunt_crossley", "--input",
                      str(src), "--output", str(fit_map)]) == 0
     report = json.loads(fit_map.read_text())
-    # the console gives the fitted set's values with their units, as the file has them
-    printed = capsys.readouterr().out
+    # the console gives the fitted set's values with their units, as the file
+    # has them, after the optimiser's progress
+    captured = capsys.readouterr()
+    printed = captured.out
+    assert "map: L-BFGS done after" in captured.err
     rows = {line.split()[0]: line.split()[1:] for line in printed.splitlines()
             if line.strip().startswith("stiffness_coefficient_F")}
     assert float(rows["stiffness_coefficient_F"][0]) == pytest.approx(

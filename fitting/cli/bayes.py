@@ -48,8 +48,7 @@ def run(args):
           f"{', input sub-models calibrated' if args.inputs else ''}; parameters "
           f"{list(cal.names)}", file=sys.stderr, flush=True)
     if args.method == "map":
-        print("map: L-BFGS on the posterior's log density...", file=sys.stderr, flush=True)
-        values, unconstrained = bayes.map_fit(cal)
+        values, unconstrained = bayes.map_fit(cal, progress=True)
         theta = np.array([float(values[n]) for n in cal.names])
         sd, cov = laplace_cov(cal, unconstrained)
         lows, highs = theta - 1.96 * sd, theta + 1.96 * sd
