@@ -125,12 +125,11 @@ def _check_outputs(args):
     the inputs."""
     from hipjax import io, plots
 
-    inputs = [(c.flag(name), getattr(args, name)) for name in ("input", "cases")
+    # (fit's --input is stored as `cases`)
+    inputs = [("--input", getattr(args, name)) for name in ("input", "cases")
               if getattr(args, name, None)]
     if str(getattr(args, "parameter_set", None) or "").endswith(".json"):
         inputs.append(("--parameter-set", args.parameter_set))
-    if getattr(args, "cases", None):
-        inputs = [("--input" if flag == "--cases" else flag, path) for flag, path in inputs]
     outputs = []
     for name in ("output", "plot", "risk_plot"):
         path = getattr(args, name, None)

@@ -371,11 +371,12 @@ def _floors(frame, num, source):
 def _check_tissue(subjects, bmi, params, source):
     """A positive soft-tissue thickness (or a given one), and a BMI hipjax accepts."""
     sex = subjects.sex
-    # the regression on the host: the set's two lines as numpy arrays (JAX
-    # would compile each operation anew for every cohort size)
-    lines = types.SimpleNamespace(thickness_slope_mm=np.asarray(params.thickness_slope_mm),
-                                  thickness_intercept_mm=np.asarray(params.thickness_intercept_mm))
-    stt = np.asarray(tissue.thickness_m(sex, bmi, lines))
+    # the regressions on the host: the set's lines and power laws as numpy
+    # arrays (JAX would compile each operation anew for every cohort size)
+    host = types.SimpleNamespace(**{name: np.asarray(getattr(params, name)) for name in (
+        "thickness_slope_mm", "thickness_intercept_mm", "stiffness_coefficient_kN_per_m",
+        "stiffness_exponent")})
+    stt = np.asarray(tissue.thickness_m(sex, bmi, host))
     no_tissue = (stt <= 0) & ~subjects.has_tissue_thickness
     if no_tissue.any():
         i = int(np.argmax(no_tissue))
@@ -396,12 +397,9 @@ def _check_tissue(subjects, bmi, params, source):
     # times the factor) is held to the range a given stiffness is: a set's
     # coefficient and exponent, each inside its own range, can together give
     # one no accepted input could.
-    power = types.SimpleNamespace(
-        stiffness_coefficient_kN_per_m=np.asarray(params.stiffness_coefficient_kN_per_m),
-        stiffness_exponent=np.asarray(params.stiffness_exponent))
     with np.errstate(over="ignore"):
         k = np.where(subjects.has_tissue_stiffness, subjects.tissue_stiffness_N_per_m,
-                     np.asarray(tissue.stiffness_N_per_m(sex, bmi, power)))
+                     np.asarray(tissue.stiffness_N_per_m(sex, bmi, host)))
         k = k * subjects.tissue_stiffness_factor
     lo, hi, _ = RANGES["tissue_stiffness_N_per_m"]
     outside = ~((k >= lo) & (k <= hi))
@@ -410,8 +408,8 @@ def _check_tissue(subjects, bmi, params, source):
         given = bool(subjects.has_tissue_stiffness[i])
         why = ("the given tissue_stiffness_N_per_m" if given else
                f"parameter set {params.name}'s stiffness law (coefficient "
-               f"{float(power.stiffness_coefficient_kN_per_m[sex[i]]):.4g} kN/m, exponent "
-               f"{float(power.stiffness_exponent[sex[i]]):.4g} at BMI {bmi[i]:.1f})")
+               f"{float(host.stiffness_coefficient_kN_per_m[sex[i]]):.4g} kN/m, exponent "
+               f"{float(host.stiffness_exponent[sex[i]]):.4g} at BMI {bmi[i]:.1f})")
         factor = float(subjects.tissue_stiffness_factor[i])
         times = f" times tissue_stiffness_factor {factor:g}" if factor != 1 else ""
         raise InputError(f"{why}{times} gives a tissue stiffness of "

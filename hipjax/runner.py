@@ -329,6 +329,10 @@ def _driver(inputs, protector, i, level, end, dt, law):
                 "floor_contact_area_m2) under this tissue's stiffness and damping")
         return (f"{what} give a mode that needs time steps of {dt / 2.0**level:.2g} s; use a "
                 "heavier floor (or pad) or a softer, less damped tissue")
+    if dt < DEFAULT_DT_S and end * 2.0**level / DEFAULT_DT_S <= MAX_STEPS_PER_SUBJECT:
+        return (f"the time step dt = {dt:.3g} s over an impact of about {end:.3g} s; the "
+                f"smallest dt that fits is about {end * 2.0**level / MAX_STEPS_PER_SUBJECT:.3g} "
+                f"s (the default is {DEFAULT_DT_S:g} s)")
     k = float(row.stiffness_N_per_m[0])
     m = float(row.effective_mass_kg[0])
     parts = {"tissue_stiffness_N_per_m": k}
@@ -336,10 +340,6 @@ def _driver(inputs, protector, i, level, end, dt, law):
         parts["floor_stiffness_N_per_m"] = float(row.floor_stiffness_N_per_m[0])
     if protector is not None and bool(np.asarray(protector.present)[i]):
         parts["protector_stiffness_N_per_m"] = float(np.asarray(protector.stiffness_N_per_m)[i])
-    if dt < DEFAULT_DT_S and end * 2.0**level / DEFAULT_DT_S <= MAX_STEPS_PER_SUBJECT:
-        return (f"the time step dt = {dt:.3g} s over an impact of about {end:.3g} s; the "
-                f"smallest dt that fits is about {end * 2.0**level / MAX_STEPS_PER_SUBJECT:.3g} "
-                f"s (the default is {DEFAULT_DT_S:g} s)")
     softest = min(parts, key=parts.get)
     # The end-time bound scales as 1 / w, w^2 = k / m: the stiffness at which
     # it fits the budget (at the default step, with the other springs kept).

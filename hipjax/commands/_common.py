@@ -263,11 +263,9 @@ def _library(filename):
     import os
 
     parts = os.path.normpath(str(filename)).split(os.sep)
-    if "site-packages" in parts:
-        top = parts[parts.index("site-packages") + 1] if parts[-1] != "site-packages" else ""
-        top = top.removesuffix(".py")
-        return "" if top in ("hipjax", "fitting") else top
-    return ""
+    below = parts[parts.index("site-packages") + 1:] if "site-packages" in parts else []
+    top = below[0].removesuffix(".py") if below else ""
+    return "" if top in ("hipjax", "fitting") else top
 
 
 def warn(text):

@@ -76,9 +76,7 @@ def before_jax(args):
         need = count * args.chunk_size * BYTES_IN_FLIGHT
         budget = c.memory_budget_bytes()
         if need > budget:
-            from hipjax.errors import InputError
-
-            raise InputError(
+            raise c.InputError(
                 f"--chunk-size {args.chunk_size:,} on {count} devices holds "
                 f"{count * args.chunk_size:,} subjects at once, about {need / 1024**3:.1f} GiB, "
                 f"over the budget of {budget / 1024**3:.1f} GiB (half this machine's memory): "
@@ -90,9 +88,7 @@ def before_jax(args):
         raise InputError(f"--process-id {args.process_id} must be below --num-processes "
                          f"{args.num_processes}")
     if args.num_processes == 1 and c.given(args, "coordinator"):
-        from hipjax.errors import InputError
-
-        raise InputError("--coordinator: used with --num-processes above 1 only")
+        raise c.InputError("--coordinator: used with --num-processes above 1 only")
     if args.num_processes > 1:
         c.warn(f"process {args.process_id} of {args.num_processes}: waiting up to "
                f"{args.join_timeout_s} s (--join-timeout-s) for the others to join at "
