@@ -117,7 +117,7 @@ def main(argv=None):
     # light floors' step: the sampler's plan at the 32 corners of the shipped
     # posterior's 95 % box (data/calibration_posterior.csv), the MAP fit's plan
     # (centred on the base set) at four points across the prior.
-    fine = bayes.prepare(targets, dt=bayes.CALIBRATION_DT_S / 4, fine_relax=0)
+    fine = bayes.prepare(targets, dt=bayes.CALIBRATION_DT_S / 4, fine_relax=0, body_relax=0)
     corners = np.array(list(itertools.product(*[box.loc[n, ["2.5%", "97.5%"]].to_numpy(float)
                                                 for n in bayes.PHYSICAL])))
     prior = np.array([[0.0] * 5, [-0.8, -1.0, 1.0, 1.0, -1.4], [0.5, 0.5, -0.5, -0.5, 0.7],

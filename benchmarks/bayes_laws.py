@@ -1,17 +1,20 @@
-"""The calibration's relaxed steps for the laws that bottom out, against the
-general criterion's, and what they save.
+"""The calibration's relaxed steps for the body's mode, against the general
+criterion's, and what they save.
 
     python benchmarks/bayes_laws.py
+    python benchmarks/bayes_laws.py --models series bottoming+inputs
 
-For the bottoming and power laws with the inputs calibrated: the targets of
+For each model (a law, "+inputs" with the input sub-models calibrated; default
+nested, series, bottoming+inputs, power+inputs): the targets of
 data/calibration_targets.csv at theta = 0 and at four draws from half the
 prior SDs, planned with the body's mode held to the general criterion
-(BODY_RELAX = 0) and as the calibration plans it (fitting.bayes.BODY_RELAX);
+(body_relax = 0) and as the calibration plans it (fitting.bayes.BODY_RELAX);
 the largest relative difference of the forces, stiffnesses and inputs, the
 largest difference of the attenuations (pp), and the cost of one gradient of
 the predictions at each plan (median of 5, after compilation).
 """
 
+import argparse
 import statistics
 import time
 
@@ -36,17 +39,21 @@ def gradient_ms(cal):
     return 1e3 * statistics.median(times)
 
 
-def main():
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", nargs="+",
+                    default=["nested", "series", "bottoming+inputs", "power+inputs"])
+    args = ap.parse_args(argv)
     targets = data.load_calibration_targets()
     relaxed_levels = bayes.BODY_RELAX
-    print("| law | BODY_RELAX | steps (s) x rows | max relative | max pp | gradient (ms) |")
+    print("| model | body_relax | steps (s) x rows | max relative | max pp | gradient (ms) |")
     print("|---|---|---|---|---|---|")
-    for law in ("bottoming", "power"):
+    for model in args.models:
+        law, _, inputs = model.partition("+")
         rng = np.random.default_rng(0)
         values, thetas = {}, None
         for relax in (0, relaxed_levels):
-            bayes.BODY_RELAX = relax
-            cal = bayes.prepare(targets, law=law, inputs=True)
+            cal = bayes.prepare(targets, law=law, inputs=inputs == "inputs", body_relax=relax)
             if thetas is None:
                 sd = np.array([bayes.PRIOR_SD[n] for n in cal.names])
                 thetas = [np.zeros(len(sd))] + [0.5 * sd * rng.standard_normal(len(sd))
@@ -55,14 +62,13 @@ def main():
             values[relax] = np.array([np.asarray(f(jnp.asarray(t))) for t in thetas])
             groups = ", ".join(f"{g.cfg.dt:.3g} x {len(g.index)}" for g in cal.plan.groups)
             if relax == 0:
-                print(f"| {law} | 0 | {groups} | | | {gradient_ms(cal):.1f} |", flush=True)
+                print(f"| {model} | 0 | {groups} | | | {gradient_ms(cal):.1f} |", flush=True)
             else:
                 a, b = values[0], values[relax]
                 rel = np.abs(b / a - 1)[:, cal.log_target].max()
                 pp = np.abs(b - a)[:, ~cal.log_target].max()
-                print(f"| {law} | {relax} | {groups} | {rel:.2g} | {pp:.2g} | "
+                print(f"| {model} | {relax} | {groups} | {rel:.2g} | {pp:.2g} | "
                       f"{gradient_ms(cal):.1f} |", flush=True)
-        bayes.BODY_RELAX = relaxed_levels
 
 
 if __name__ == "__main__":

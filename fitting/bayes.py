@@ -98,15 +98,22 @@ PLAN_FACTOR = 3.0
 # (softplus width 1e-5 m) keeps the log density differentiable everywhere.
 CALIBRATION_DT_S = 2e-4
 FINE_RELAX = 1
-# A law that bottoms out stiffens near the thickness, and the general
-# criterion holds the body's mode there to a period error of (w dt)^2 / 12
-# <= 1e-5 (runner.BODY_FREQUENCY_STEPS): up to 32 times the nested law's steps.
-# The calibration runs those rows BODY_RELAX levels coarser (a period error
-# up to 16 times larger, under 2e-4), never coarser than the nested law's
-# plan: a gradient 3.4x cheaper. Against the general criterion's steps the
-# targets differ by at most 3.4e-4 (bottoming) and 6.1e-4 (power) relative
-# and 9e-3 pp at draws over the prior (`python benchmarks/bayes_laws.py`),
-# some 300 times below the likelihood's scales (sigma_model ~ 0.2).
+# The body's own mode on its tissue: the general criterion holds it to a
+# period error of (w dt)^2 / 12 <= 1e-5 (runner.BODY_FREQUENCY_STEPS). The
+# calibration runs it BODY_RELAX levels coarser still (runner.plan's
+# body_relax; with FINE_RELAX a period error up to 6.4e-4 at the plan's
+# stiffest corner). Under the nested and series laws that puts every rigid
+# floor at 2e-4 s: the sampler's two-chain gradient 10 % cheaper (series 6.46
+# -> 5.80 ms, nested 3.78 -> 3.39 ms), the targets within 8.3e-5 relative and
+# 3.5e-4 pp of dt / 4 without either relaxation (tests/test_bayes.py). A law
+# that bottoms out stiffens near the thickness, up to 32 times the nested
+# law's steps under the general criterion; its rows run BODY_RELAX levels
+# coarser too (a period error up to 16 times larger), never coarser than the
+# nested law's plan: a gradient 3x cheaper. Against the general criterion's
+# steps the targets differ by at most 5e-4 (bottoming) and 5.7e-4 (power)
+# relative and 3e-3 pp at draws over the prior (`python
+# benchmarks/bayes_laws.py`), some 300 times below the likelihood's scales
+# (sigma_model ~ 0.2).
 BODY_RELAX = 2
 
 
@@ -137,6 +144,7 @@ class Calibration:
     # the subjects some force, stiffness or attenuation needs simulated (an
     # input sub-model's target needs its subject's inputs only); None: all
     simulated: np.ndarray | None = None
+    body_relax: int = BODY_RELAX  # the body's mode this many levels coarser still
 
     @property
     def n_targets(self):
@@ -158,12 +166,13 @@ class Calibration:
 
 
 def prepare(targets, parameter_set="lau2022", *, dt=None, contact=None,
-            fine_relax=FINE_RELAX, law=None, inputs=False):
+            fine_relax=FINE_RELAX, law=None, inputs=False, body_relax=BODY_RELAX):
     """A Calibration of a targets frame (data/calibration_targets.csv's schema),
     under the tissue contact law `contact` (hipjax.tissue.CONTACTS; default:
     the parameter set's), at the
     time step dt (default CALIBRATION_DT_S) and, for light floors, the step
-    fine_relax levels coarser than the general criterion's (0: that step).
+    fine_relax levels coarser than the general criterion's (0: that step), and
+    the body's own mode body_relax levels coarser still (0: fine_relax's).
     law: the tissue's spring law (default: the parameter set's); inputs:
     calibrate the input sub-models too (INPUT_PARAMETERS)."""
     calibrate_inputs = bool(inputs)
@@ -185,7 +194,7 @@ def prepare(targets, parameter_set="lau2022", *, dt=None, contact=None,
     needed = (des.weights[~inputs_only] > 0).any(axis=0) | \
         (des.ref_weights[~inputs_only] > 0).any(axis=0)
     simulated = None if needed.all() else np.flatnonzero(needed)
-    plan = _plan(_subset(inputs, simulated), dt, contact, fine_relax, law) \
+    plan = _plan(_subset(inputs, simulated), dt, contact, fine_relax, law, body_relax) \
         if needed.any() else None
     studies = tuple(dict.fromkeys(targets["study"]))
     value = targets["value"].to_numpy(float)
@@ -200,7 +209,8 @@ def prepare(targets, parameter_set="lau2022", *, dt=None, contact=None,
                        log_target, value, scale, int(fine_relax), dt, contact, law=law,
                        names=parameter_names(law, calibrate_inputs),
                        fall=np.asarray(subjects.fall, int),
-                       input_target=input_target, simulated=simulated)
+                       input_target=input_target, simulated=simulated,
+                       body_relax=int(body_relax))
 
 
 def _subset(tree, index):
@@ -213,12 +223,13 @@ def centred(cal, theta):
     theta = tuple(float(x) for x in np.asarray(theta))
     stiff = scaled_inputs(cal, np.asarray(theta))
     plan = None if cal.plan is None else \
-        _plan(_subset(stiff, cal.simulated), cal.dt, cal.contact, cal.fine_relax, cal.law)
+        _plan(_subset(stiff, cal.simulated), cal.dt, cal.contact, cal.fine_relax, cal.law,
+              cal.body_relax)
     return dataclasses.replace(cal, plan=plan, centre=theta)
 
 
 def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=options.SPRING_LAW,
-          body_relax=None):
+          body_relax=BODY_RELAX):
     """The plan of the calibration's subjects around `centre` (ModelInputs):
     it holds for stiffness and damping within PLAN_FACTOR of the centre's,
     with light floors fine_relax levels coarser than the general criterion,
@@ -229,13 +240,14 @@ def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=option
     cfg = runner.config(centre, dt=dt, spring="smooth", contact=contact, spring_law=law)
     cover = runner.within(centre, PLAN_FACTOR)
     if not tissue.bottoms_out(law):
-        return runner.plan(centre, cfg, derivative="forward", cover=cover, relax=fine_relax)
+        return runner.plan(centre, cfg, derivative="forward", cover=cover, relax=fine_relax,
+                           body_relax=body_relax)
     corners = [centre] + [c for c, _ in cover]
     levels = np.max([runner.levels_of(runner.simulate_batch(c, cfg, progress=False).time_step_s,
                                      dt) for c in corners], axis=0)
+    body_relax = int(body_relax)
     nested = runner.plan(centre, cfg._replace(spring_law=options.SPRING_LAW), derivative="forward",
-                        cover=cover, relax=fine_relax).level
-    body_relax = BODY_RELAX if body_relax is None else int(body_relax)
+                        cover=cover, relax=fine_relax, body_relax=body_relax).level
     levels = np.maximum(levels - int(fine_relax) - body_relax, nested)
     return runner.plan(centre, cfg, derivative="forward", cover=cover, levels=levels)
 
@@ -721,7 +733,7 @@ def plan_check(cal, theta, *, n=200):
     covered = []
     for t, c in zip(theta, comp):
         level, _ = runner.step_levels(_subset(scaled_inputs(cal, t), cal.simulated),
-                                     cal.plan.dt, law=cal.law,
+                                     cal.plan.dt, law=cal.law, body_relax=cal.body_relax,
                                      tissue_reach_m=runner.REACH_MARGIN * _subset(c, cal.simulated))
         step = cal.plan.dt / 2.0 ** _fine_level(level, cal.fine_relax)
         covered.append(bool(np.all(step >= planned * (1 - 1e-12))))

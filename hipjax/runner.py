@@ -173,7 +173,7 @@ MAX_LEVEL = 10
 
 
 def step_levels(inputs: ModelInputs, dt: float, protector=None, reach_m=None,
-                law=options.SPRING_LAW, tissue_reach_m=None):
+                law=options.SPRING_LAW, tissue_reach_m=None, body_relax=0):
     """(level, resolved) per subject: the subject runs at dt / 2**level, and
     resolved is False where even MAX_LEVEL leaves the floor's fast mode
     unresolved. Rigid floors have no floor mode: level 0.
@@ -188,16 +188,18 @@ def step_levels(inputs: ModelInputs, dt: float, protector=None, reach_m=None,
     The tissue's largest tangent is its law's up to a compression of
     tissue_reach_m (tissue.stiffest_N_per_m; default: the largest it can
     reach), and the body's own mode on it, sqrt(k_max / M_h), is held to
-    BODY_FREQUENCY_STEPS."""
-    need = _need(inputs, dt, protector, reach_m, law, tissue_reach_m)
+    BODY_FREQUENCY_STEPS (body_relax levels coarser: a calibration's budget)."""
+    need = _need(inputs, dt, protector, reach_m, law, tissue_reach_m, body_relax)
     with np.errstate(divide="ignore"):
         level = np.ceil(np.log2(np.maximum(need, 1e-300)))
     level = np.clip(level, 0, MAX_LEVEL).astype(int)
     return level, need <= 2.0**level
 
 
-def _need(inputs, dt, protector, reach_m, law=options.SPRING_LAW, tissue_reach_m=None):
-    """The step refinement each subject needs (level = ceil(log2(need)))."""
+def _need(inputs, dt, protector, reach_m, law=options.SPRING_LAW, tissue_reach_m=None,
+          body_relax=0):
+    """The step refinement each subject needs (level = ceil(log2(need))), the
+    body's own mode body_relax levels coarser than BODY_FREQUENCY_STEPS."""
     rigid = np.asarray(inputs.rigid, bool)
     m_f = np.asarray(inputs.floor_mass_kg, float)
     k_f = np.asarray(inputs.floor_stiffness_N_per_m, float)
@@ -208,7 +210,7 @@ def _need(inputs, dt, protector, reach_m, law=options.SPRING_LAW, tissue_reach_m
     need = np.where(rigid, 0.0, np.maximum(rate * dt / FAST_RATE_STEPS,
                                            omega * dt / FAST_FREQUENCY_STEPS))
     body = np.sqrt(k_max / np.asarray(inputs.effective_mass_kg, float)) * dt
-    need = np.maximum(need, body / BODY_FREQUENCY_STEPS)
+    need = np.maximum(need, body / (BODY_FREQUENCY_STEPS * 2.0**int(body_relax)))
     if protector is not None:
         need = np.where(np.asarray(protector.present, bool),
                         _pad_need(inputs, protector, dt, rigid, m_f, k_f, c_f, k_max,
@@ -359,7 +361,7 @@ LENGTH_GROUPS = 3
 
 def plan(inputs: ModelInputs, cfg: StepConfig, *, protector=None,
          derivative=options.Derivative.NONE, record=None, cover=(), reach_m=None,
-         tissue_reach_m=None, relax=0, levels=None, t_end=None) -> Plan:
+         tissue_reach_m=None, relax=0, body_relax=0, levels=None, t_end=None) -> Plan:
     """The Plan of a batch: every subject's step and scan, once.
 
     Main arguments:
@@ -379,8 +381,13 @@ def plan(inputs: ModelInputs, cfg: StepConfig, *, protector=None,
         reach_m, tissue_reach_m: the pad's and the tissue's compressions up
             to which their stiffening is resolved (step_levels; default: the
             largest they can reach).
-        relax: run light floors this many levels coarser than step_levels asks
-            (a calibration's accuracy budget; 0 for results).
+        relax: run every row this many levels coarser than step_levels asks
+            (light floors' fast modes and the body's alike: a calibration's
+            accuracy budget; 0 for results).
+        body_relax: resolve the body's own mode on its tissue this many
+            levels coarser still than BODY_FREQUENCY_STEPS (with relax, a
+            period error of (w dt)^2 / 12 <= 1e-5 * 4^(relax + body_relax));
+            0 for results.
         levels: the step level of every row, as an earlier run chose it
             (`levels_of` its time_step_s), instead of step_levels: so that
             the derivatives of a run are taken at its own steps.
@@ -411,7 +418,7 @@ def plan(inputs: ModelInputs, cfg: StepConfig, *, protector=None,
     n = inputs.effective_mass_kg.shape[0]
     cases = [(inputs, protector)] + [(ModelInputs(*(np.asarray(x) for x in i)), pp)
                                      for i, pp in cover]
-    need = np.max([_need(i, cfg.dt, pp, reach_m, cfg.spring_law, tissue_reach_m)
+    need = np.max([_need(i, cfg.dt, pp, reach_m, cfg.spring_law, tissue_reach_m, body_relax)
                    for i, pp in cases], axis=0)
     with np.errstate(divide="ignore"):
         level = np.clip(np.ceil(np.log2(np.maximum(need, 1e-300))), 0, MAX_LEVEL).astype(int)

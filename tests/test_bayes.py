@@ -288,3 +288,29 @@ def test_nuts_on_the_compiled_potential_draws_what_nuts_on_the_model_draws():
     np.testing.assert_allclose(draws[1]["a"], draws[0]["a"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(draws[1]["b"], draws[0]["b"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(np.exp(draws[1]["s"]), draws[0]["s"], rtol=1e-10)
+
+
+def test_the_calibrations_relaxed_steps_against_steps_four_times_finer():
+    # The sampler's plan (light floors FINE_RELAX and the body's mode
+    # BODY_RELAX levels coarser than the general criterion, centred as
+    # `sample` centres it) against dt / 4 with neither relaxation, for every
+    # target of data/calibration_targets.csv under the recommended series law,
+    # at its centre and at two draws across half the prior SDs. The bars are a
+    # hundredth of the likelihood's smallest scales: 1e-3 relative on forces
+    # and stiffnesses (model error ~0.2 on the log scale) and 5e-3 pp on
+    # attenuations (the smallest reported SD, 0.5 pp). Measured: 2.5e-5 and
+    # 2.1e-4 pp; with the light floors one level coarser still (FINE_RELAX 2)
+    # 0.099 pp, which fails. The body's relaxation already puts every rigid
+    # row at the base step here (a larger BODY_RELAX changes nothing).
+    t = data.load_calibration_targets()
+    cal = bayes.centred(bayes.prepare(t, law="series"), np.zeros(6))
+    fine = bayes.prepare(t, law="series", dt=bayes.CALIBRATION_DT_S / 4, fine_relax=0,
+                         body_relax=0)
+    sd = np.array([bayes.PRIOR_SD[n] for n in cal.names])
+    theta = np.stack([np.zeros(6), 0.5 * sd, -0.5 * sd * np.array([1, -1, 1, -1, 1, -1])])
+    a = np.asarray(jax.jit(jax.vmap(lambda x: bayes.predict(cal, x)))(theta))
+    b = np.asarray(jax.jit(jax.vmap(lambda x: bayes.predict(fine, x)))(theta))
+    assert min(g.cfg.dt for g in cal.plan.groups) > min(g.cfg.dt for g in fine.plan.groups)
+    rel = np.abs(a[:, cal.log_target] / b[:, cal.log_target] - 1)
+    assert rel.max() < 1e-3, rel.max()
+    assert np.abs(a - b)[:, ~cal.log_target].max() < 5e-3
