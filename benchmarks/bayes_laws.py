@@ -26,10 +26,15 @@ from hipjax import data
 from fitting import bayes
 
 
-def gradient_ms(cal):
+def gradient_ms(cal, chains=1):
+    """One gradient of the predictions (median of 5 after compilation); with
+    chains > 1, that many chains vectorised as the sampler runs them."""
     f = bayes.predictor(cal)
-    g = jax.jit(jax.grad(lambda x: jnp.sum(jnp.log(jnp.abs(f(x)) + 1.0))))
+    g = jax.grad(lambda x: jnp.sum(jnp.log(jnp.abs(f(x)) + 1.0)))
     x = jnp.zeros(len(cal.names))
+    if chains > 1:
+        g, x = jax.vmap(g), x + 0.01 * jnp.arange(chains)[:, None]
+    g = jax.jit(g)
     g(x).block_until_ready()
     times = []
     for _ in range(5):
@@ -39,6 +44,10 @@ def gradient_ms(cal):
     return 1e3 * statistics.median(times)
 
 
+def cost(cal):
+    return f"{gradient_ms(cal):.1f} | {gradient_ms(cal, 2):.1f}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+",
@@ -46,8 +55,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     targets = data.load_calibration_targets()
     relaxed_levels = bayes.BODY_RELAX
-    print("| model | body_relax | steps (s) x rows | max relative | max pp | gradient (ms) |")
-    print("|---|---|---|---|---|---|")
+    print("| model | body_relax | steps (s) x rows | max relative | max pp | gradient (ms) "
+          "| two chains (ms) |")
+    print("|---|---|---|---|---|---|---|")
     for model in args.models:
         law, _, inputs = model.partition("+")
         rng = np.random.default_rng(0)
@@ -62,13 +72,13 @@ def main(argv=None):
             values[relax] = np.array([np.asarray(f(jnp.asarray(t))) for t in thetas])
             groups = ", ".join(f"{g.cfg.dt:.3g} x {len(g.index)}" for g in cal.plan.groups)
             if relax == 0:
-                print(f"| {model} | 0 | {groups} | | | {gradient_ms(cal):.1f} |", flush=True)
+                print(f"| {model} | 0 | {groups} | | | {cost(cal)} |", flush=True)
             else:
                 a, b = values[0], values[relax]
                 rel = np.abs(b / a - 1)[:, cal.log_target].max()
                 pp = np.abs(b - a)[:, ~cal.log_target].max()
                 print(f"| {model} | {relax} | {groups} | {rel:.2g} | {pp:.2g} | "
-                      f"{gradient_ms(cal):.1f} |", flush=True)
+                      f"{cost(cal)} |", flush=True)
 
 
 if __name__ == "__main__":
