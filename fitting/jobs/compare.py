@@ -286,10 +286,11 @@ def _provenance(frame, location="", note=""):
     return out
 
 
-def ship(targets, work, name, folder, args, set_name=SET_NAME):
+def ship(targets, work, name, folder, args, set_name=SET_NAME, recommended=None):
     """A finished model as the parameter set `set_name` (default SET_NAME, the
     recommended model's): its rows in parameters.csv and parameter_sets.csv,
-    its damping table and draws."""
+    its damping table and draws. recommended: the model shipped as SET_NAME
+    (another set of the same model says that it is the same)."""
     import arviz as az
 
     law, inputs, contact = next(m for m in MODELS if model_name(*m) == name)
@@ -327,9 +328,14 @@ def ship(targets, work, name, folder, args, set_name=SET_NAME):
                  folder / "parameters.csv")
     sets = pd.read_csv(folder / "parameter_sets.csv", dtype=str, keep_default_na=False)
     sets = sets[sets["parameter_set"] != set_name]
-    what = (f"the model data/model_comparison.csv recommends ({name})" if set_name == SET_NAME
-            else f"{name} from data/model_comparison.csv, not the recommended model "
-                 f"({SET_NAME} is)")
+    if set_name == SET_NAME:
+        what = f"the model data/model_comparison.csv recommends ({name})"
+    elif name == recommended:
+        what = (f"{name} from data/model_comparison.csv, the recommended model: the same "
+                f"model and draws as {SET_NAME}, under this name too")
+    else:
+        what = (f"{name} from data/model_comparison.csv, not the recommended model "
+                f"({SET_NAME} is)")
     sets = pd.concat([sets, pd.DataFrame([{
         "parameter_set": set_name, "spring_law": law, "contact": cal.contact,
         "description": f"{what}: posterior medians, draws in posterior_{set_name}.csv",
@@ -507,7 +513,7 @@ def main(argv=None):
         ship(targets, work, best, folder, args)
     for model, set_name in also:
         print(f"shipping {model} as {set_name}", file=sys.stderr)
-        ship(targets, work, model, folder, args, set_name)
+        ship(targets, work, model, folder, args, set_name, recommended=best)
     return 0
 
 
