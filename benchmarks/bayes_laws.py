@@ -25,10 +25,12 @@ import numpy as np
 from hipjax import data
 from fitting import bayes
 
+ROUNDS = 10
 
-def gradient_ms(cal, chains=1):
-    """One gradient of the predictions (median of 5 after compilation); with
-    chains > 1, that many chains vectorised as the sampler runs them."""
+
+def gradient(cal, chains=1):
+    """(compiled gradient of the predictions, its argument); with chains > 1,
+    that many chains vectorised as the sampler runs them."""
     f = bayes.predictor(cal)
     g = jax.grad(lambda x: jnp.sum(jnp.log(jnp.abs(f(x)) + 1.0)))
     x = jnp.zeros(len(cal.names))
@@ -36,16 +38,23 @@ def gradient_ms(cal, chains=1):
         g, x = jax.vmap(g), x + 0.01 * jnp.arange(chains)[:, None]
     g = jax.jit(g)
     g(x).block_until_ready()
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        g(x).block_until_ready()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    return g, x
 
 
-def cost(cal):
-    return f"{gradient_ms(cal):.1f} | {gradient_ms(cal, 2):.1f}"
+def interleaved_ms(calls, rounds=ROUNDS, per_round=10):
+    """Per (g, x): the median over `rounds` of the fastest of `per_round`
+    calls, the calls' rounds alternating, so that the host's slow spells
+    fall on every plan alike."""
+    best = [[] for _ in calls]
+    for _ in range(rounds):
+        for out, (g, x) in zip(best, calls):
+            times = []
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                g(x).block_until_ready()
+                times.append(time.perf_counter() - t0)
+            out.append(min(times))
+    return [1e3 * statistics.median(b) for b in best]
 
 
 def main(argv=None):
@@ -61,7 +70,7 @@ def main(argv=None):
     for model in args.models:
         law, _, inputs = model.partition("+")
         rng = np.random.default_rng(0)
-        values, thetas = {}, None
+        values, thetas, rows, calls = {}, None, [], []
         for relax in (0, relaxed_levels):
             cal = bayes.prepare(targets, law=law, inputs=inputs == "inputs", body_relax=relax)
             if thetas is None:
@@ -72,14 +81,16 @@ def main(argv=None):
             values[relax] = np.array([np.asarray(f(jnp.asarray(t))) for t in thetas])
             groups = ", ".join(f"{g.cfg.dt:.3g} x {len(g.index)}" for g in cal.plan.groups)
             if relax == 0:
-                print(f"| {model} | 0 | {groups} | | | {cost(cal)} |", flush=True)
+                rows.append(f"| {model} | 0 | {groups} | | ")
             else:
                 a, b = values[0], values[relax]
                 rel = np.abs(b / a - 1)[:, cal.log_target].max()
                 pp = np.abs(b - a)[:, ~cal.log_target].max()
-                print(f"| {model} | {relax} | {groups} | {rel:.2g} | {pp:.2g} | "
-                      f"{cost(cal)} |", flush=True)
-
+                rows.append(f"| {model} | {relax} | {groups} | {rel:.2g} | {pp:.2g} ")
+            calls += [gradient(cal), gradient(cal, 2)]
+        ms = interleaved_ms(calls)
+        for k, row in enumerate(rows):
+            print(f"{row}| {ms[2 * k]:.2f} | {ms[2 * k + 1]:.2f} |", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -103,9 +103,10 @@ FINE_RELAX = 1
 # calibration runs it BODY_RELAX levels coarser still (runner.plan's
 # body_relax; with FINE_RELAX a period error up to 6.4e-4 at the plan's
 # stiffest corner). Under the nested and series laws that puts every rigid
-# floor at 2e-4 s: the sampler's two-chain gradient 10 % cheaper (series 6.46
-# -> 5.80 ms, nested 3.78 -> 3.39 ms), the targets within 8.3e-5 relative and
-# 3.5e-4 pp of dt / 4 without either relaxation (tests/test_bayes.py). A law
+# floor at 2e-4 s: the sampler's two-chain gradient 9-12 % cheaper (series 6.37
+# -> 5.61 ms, nested 3.65 -> 3.31 ms; `python benchmarks/bayes_laws.py`), the
+# targets within 8.3e-5 relative and 3.5e-4 pp of dt / 4 without either
+# relaxation (tests/test_bayes.py holds the series law to it). A law
 # that bottoms out stiffens near the thickness, up to 32 times the nested
 # law's steps under the general criterion; its rows run BODY_RELAX levels
 # coarser too (a period error up to 16 times larger), never coarser than the
