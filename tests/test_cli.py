@@ -366,3 +366,17 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     # lsq without --fit says what is missing.
     assert cli.main(["fit", "--input", str(src)]) != 0
     assert "--fit" in capsys.readouterr().err
+
+
+def test_one_subject_console_names_the_sets_law_and_contact(capsys):
+    # The recommended set brings the series law and Hunt-Crossley damping
+    # (data/parameter_sets.csv); the console says both, as the table does.
+    code, out, _ = call(capsys, "predict", "--sex", "F", "--height-m", "1.62", "--mass-kg",
+                        "60", "--parameter-set", "hipjax-calibrated")
+    assert code == 0
+    lines = {line.split(":")[0].strip(): line.split(":", 1)[1].strip()
+             for line in out.splitlines() if ":" in line}
+    assert lines["tissue law"] == "series"
+    assert lines["tissue damping law"] == "hunt_crossley"
+    code, out, _ = call(capsys, "predict", "--sex", "F", "--height-m", "1.62", "--mass-kg", "60")
+    assert "tissue damping law: kelvin_voigt" in out

@@ -196,6 +196,8 @@ def _one(r, args, columns):
               f"{r.peak_force_q95_N:.1f} N (median {r.peak_force_q50_N:.1f})")
     print(f"{'protector':>18s}: {r.protector}")
     print(f"{'tissue law':>18s}: {r.spring_law if 'spring_law' in columns else ''}".rstrip())
+    if "contact" in columns:
+        print(f"{'tissue damping law':>18s}: {r.contact}")
     print(f"{'damping from':>18s}: {r.damping_class} ({r.parameter_set})")
     if args.gradients:
         for column in columns:
