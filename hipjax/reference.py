@@ -142,17 +142,19 @@ def pad_contact(d, dd, k_p, depth, c_p, f_y=1e9):
 
 
 def peak_force_protected(m, v, k, stt, c, t3, pad, floor=None, g=9.81, window=0.1,
-                         rtol=1e-10, atol=1e-13, method="LSODA"):
+                         rtol=1e-10, atol=1e-13, method="LSODA", law="kelvin_voigt",
+                         **tissue):
     """Peak force on the femur, max F_t (1 - share(d_p)) over [0, window], of
     the body / tissue / pad / floor stack, share(d_p) = share (1 - min(d_p /
     (0.9 D), 1)). pad: (k_p, crush depth D, c_p, m_p,
-    share, F_y); floor: None for rigid, else (M_f, K_f, C_f)."""
+    share, F_y); floor: None for rigid, else (M_f, K_f, C_f); law, tissue:
+    the tissue's contact and spring (contact)."""
     k_p, depth, c_p, m_p, share, f_y = pad
     mf, kf, cf = floor if floor is not None else (1.0, 0.0, 0.0)
 
     def rhs(t, y):
         xh, xp, xf, vh, vp, vf = y
-        ft = contact(xh - xp, vh - vp, k, stt, c, t3)
+        ft = contact(xh - xp, vh - vp, k, stt, c, t3, law, **tissue)
         fp = pad_contact(xp - xf, vp - vf, k_p, depth, c_p, f_y)
         af = 0.0 if floor is None else (fp - cf * vf - kf * xf) / mf
         return [vh, vp, vf, g - ft / m, g + (ft - fp) / m_p, af]
@@ -164,15 +166,15 @@ def peak_force_protected(m, v, k, stt, c, t3, pad, floor=None, g=9.81, window=0.
 
     def femur(y):
         shunted = share * (1 - min(max((y[1] - y[2]) / (0.9 * depth), 0.0), 1.0))
-        return contact(y[0] - y[1], y[3] - y[4], k, stt, c, t3) * (1 - shunted)
+        return contact(y[0] - y[1], y[3] - y[4], k, stt, c, t3, law, **tissue) * (1 - shunted)
 
-    def tissue(t):
+    def femur_at(t):
         return femur(sol.sol(t))
 
     forces = np.array([femur(ys[:, i]) for i in range(ts.size)])
     i = int(np.argmax(forces))
     if 0 < i < ts.size - 1:
-        best = minimize_scalar(lambda t: -tissue(t), bounds=(ts[i - 1], ts[i + 1]),
+        best = minimize_scalar(lambda t: -femur_at(t), bounds=(ts[i - 1], ts[i + 1]),
                                method="bounded", options={"xatol": 1e-12})
         peak = max(-best.fun, forces[i])
     else:
@@ -180,10 +182,11 @@ def peak_force_protected(m, v, k, stt, c, t3, pad, floor=None, g=9.81, window=0.
     return peak, float(np.max(ys[1] - ys[2]))
 
 
-def protected_row(p, pads, i, window):
+def protected_row(p, pads, i, window, law="kelvin_voigt", tissue_law="nested"):
     """(peak on the femur, max pad compression) of row i of a batch (p:
     ModelInputs, pads: ProtectorInputs, read by field name only) by
-    peak_force_protected."""
+    peak_force_protected, under the tissue contact `law` and spring
+    `tissue_law` (the series law's skeleton read from p)."""
     P = type(p)(*(np.asarray(x) for x in p))
     Q = type(pads)(*(np.asarray(x) for x in pads))
     mf, kf = P.floor_mass_kg[i], P.floor_stiffness_N_per_m[i]
@@ -192,4 +195,5 @@ def protected_row(p, pads, i, window):
            Q.damping_N_s_per_m[i], Q.mass_kg[i], Q.load_share[i], Q.plateau_force_N[i])
     return peak_force_protected(
         P.effective_mass_kg[i], P.velocity_m_s[i], P.stiffness_N_per_m[i], P.thickness_m[i],
-        P.damping_N_s_per_m[i], P.stage3_factor[i], pad, floor=floor, window=window)
+        P.damping_N_s_per_m[i], P.stage3_factor[i], pad, floor=floor, window=window, law=law,
+        tissue_law=tissue_law, ks=P.skeletal_stiffness_N_per_m[i])

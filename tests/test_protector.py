@@ -144,6 +144,32 @@ def test_protected_peaks_match_the_scipy_reference(seed, thin, thick):
     assert res.step_resolved.all()
 
 
+def test_protected_peaks_under_the_recommended_law_match_the_scipy_reference():
+    # hipjax-calibrated's model, the series law under Hunt-Crossley contact:
+    # its padded rows take the stack's 2x2 Newton (the reduced one needs a
+    # tissue force piecewise linear in the step's unknowns, which Hunt-Crossley
+    # damping is not). Rigid, catalogue and custom floors under random pads,
+    # skeletons of 80-300 kN/m, against the same equations written out again
+    # (hipjax/reference.py), LSODA at rtol 1e-10; three of the six bodies
+    # compress past their tissue's thickness, so the skeleton carries load.
+    # The bar is the other protected test's, 1e-5. Measured 1.0e-6; the
+    # reference under Kelvin-Voigt contact instead misses by up to 27 %, under
+    # the nested law by up to 60 %.
+    n = 6
+    p = random_batch(n, seed=23)
+    p = p._replace(skeletal_stiffness_N_per_m=np.random.default_rng(23).uniform(8e4, 3e5, n))
+    pads = _pads(n, 23, 0.005, 0.03)
+    cfg = runner.config(p, spring="exact", protector=pads, spring_law="series",
+                        contact="hunt_crossley")
+    res = runner.simulate_batch(p, cfg, protector=pads, progress=False)
+    for i in range(n):
+        ref, ref_dp = reference_row(p, pads, i, cfg.n_steps * cfg.dt, law="hunt_crossley",
+                                    tissue_law="series")
+        assert res.peak_force_N[i] == pytest.approx(ref, rel=1e-5), (i, res.peak_force_N[i], ref)
+        assert res.max_protector_compression_m[i] == pytest.approx(ref_dp, rel=1e-5), i
+    assert res.step_resolved.all() and res.peak_reached.all()
+
+
 def test_undamped_stack_energy_balance():
     # Undamped linear tissue and a pad with a plateau on a rigid floor, pad of
     # negligible mass. At the body's lowest point X it is at rest, the tissue
