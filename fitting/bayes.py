@@ -233,7 +233,8 @@ def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=option
           body_relax=BODY_RELAX):
     """The plan of the calibration's subjects around `centre` (ModelInputs):
     it holds for stiffness and damping within PLAN_FACTOR of the centre's,
-    with light floors fine_relax levels coarser than the general criterion,
+    with light floors fine_relax levels coarser than the general criterion
+    and the body's own mode body_relax levels coarser still (BODY_RELAX),
     for forward-mode derivatives (the sampler's gradient). A law that bottoms
     out is planned at the steps simulate_batch chooses for the compressions
     the centre and its stiffest and softest corners reach (at the centre's
@@ -246,10 +247,9 @@ def _plan(centre, dt, contact=options.CONTACT, fine_relax=FINE_RELAX, law=option
     corners = [centre] + [c for c, _ in cover]
     levels = np.max([runner.levels_of(runner.simulate_batch(c, cfg, progress=False).time_step_s,
                                      dt) for c in corners], axis=0)
-    body_relax = int(body_relax)
     nested = runner.plan(centre, cfg._replace(spring_law=options.SPRING_LAW), derivative="forward",
                         cover=cover, relax=fine_relax, body_relax=body_relax).level
-    levels = np.maximum(levels - int(fine_relax) - body_relax, nested)
+    levels = np.maximum(levels - int(fine_relax) - int(body_relax), nested)
     return runner.plan(centre, cfg, derivative="forward", cover=cover, levels=levels)
 
 
