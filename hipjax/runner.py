@@ -99,7 +99,9 @@ def end_time_s(inputs: ModelInputs, protector=None, law=options.SPRING_LAW) -> f
 
 
 def _n_steps(t_end, dt):
-    return STEP_BUCKET * math.ceil(t_end / dt / STEP_BUCKET)
+    # t_end / dt to a millionth of a step: an end time of n steps, n * dt,
+    # divides back to a rounding above n, which would add a bucket.
+    return STEP_BUCKET * math.ceil(round(t_end / dt, 6) / STEP_BUCKET)
 
 
 def config(inputs, *, dt=None, t_end=None, scheme=options.SCHEME, newton_iterations=None,

@@ -136,7 +136,7 @@ def test_partitioned_converges_to_monolithic():
 def test_early_exit_and_rigid_batches_change_no_result(spring, law, dtype):
     # predict's path (rigid-floor subjects batched apart with the floor left out
     # of the step, chunks sorted by duration, each subject stopped once its
-    # compression is below 90 % of a maximum above the static load) against one plain batch
+    # compression is below 98 % of a maximum above the static load) against one plain batch
     # run to the end time, on 6,000 subjects spread past the input range
     # (floors 20-2000 kN/m, damping 50-2000 N s/m, floor damping ratio 0-0.5,
     # effective mass 10-60 kg): nothing may change. The same arithmetic runs up
@@ -145,6 +145,20 @@ def test_early_exit_and_rigid_batches_change_no_result(spring, law, dtype):
     # later creeps past its first maximum: they caught two weaker criteria.)
     p = runner.cast(helpers.random_batch(6000, seed=3), dtype)
     _assert_planned_equals_plain(p, spring, law)
+
+
+def test_creeping_subjects_run_to_the_same_end_planned_or_plain():
+    # This seed has rows that creep towards their static compression and do
+    # not peak by the end: their results depend on where the run ends. The
+    # plan must end where the config does; n_steps * dt divided back by dt
+    # once came out a rounding above n_steps and added a bucket of 256 steps
+    # (7 of these rows then differed).
+    p = helpers.random_batch(6000, seed=4)
+    cfg = runner.config(p, spring="exact", spring_law="nested")
+    plan = runner.plan(p, cfg)
+    assert {g.cfg.n_steps // 2**round(np.log2(cfg.dt / g.cfg.dt)) for g in plan.groups} \
+        == {cfg.n_steps}
+    _assert_planned_equals_plain(p, "exact", "nested")
 
 
 def test_early_exit_changes_no_result_on_heavy_springy_floors():
