@@ -29,7 +29,15 @@ from hipjax import options
 from hipjax.records import TRAJECTORY_KEYS, Results
 
 EXIT_BLOCK = 64
-UNLOADED = 0.9  # stop when compression < UNLOADED * max compression (and settled)
+# A subject has unloaded once its compression is below COMPRESSION_UNLOADED of
+# a maximum past its static load and its step says it has settled (the floor,
+# and a pad, below UNLOADED of their own largest deflections). On a rigid floor
+# the energy argument (docs/numerics.md) holds for any fraction below 1; on 20
+# test batches (90,000 subjects, the wide domain included) even 1 changed no
+# result; 0.98 leaves a margin of 2 % for a compression that dips and recovers,
+# and stops 12-14 % sooner than 0.9.
+COMPRESSION_UNLOADED = 0.98
+UNLOADED = 0.9
 
 
 class Observation(NamedTuple):
@@ -141,11 +149,11 @@ def joined_timed(cfg, dt):
 
 def run(system, cfg) -> Results:
     """Integrate `system` from first contact to cfg.n_steps * cfg.dt, or with
-    cfg.early_exit until it has unloaded (compression below UNLOADED of a
-    maximum past the static load, and settled), whichever comes first: the
-    results are those of the first impact (with cfg.fixed_length or a
-    trajectory the scan runs on, the results frozen at the same step, the
-    curve recorded to the end).
+    cfg.early_exit until it has unloaded (compression below
+    COMPRESSION_UNLOADED of a maximum past the static load, and settled),
+    whichever comes first: the results are those of the first impact (with
+    cfg.fixed_length or a trajectory the scan runs on, the results frozen at
+    the same step, the curve recorded to the end).
 
     `peak_reached` is True when the compression has passed its maximum by the
     end and F_s(d_max) > M_h g (for a rigid floor, by the energy argument in
@@ -209,7 +217,7 @@ def _parts(system, cfg):
         return (state, _update(running, obs, t)), out
 
     def unloaded(state, r):
-        return ((r.compression_m < UNLOADED * r.max_compression_m)
+        return ((r.compression_m < COMPRESSION_UNLOADED * r.max_compression_m)
                 & system.past_static(r) & system.settled(state, r))
 
     def block(c, k):

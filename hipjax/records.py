@@ -55,7 +55,7 @@ class _StepFields(NamedTuple):
     # where the tangent chain is not fused across steps (runner.gradient_config).
     unroll: int = 4
     # The first impact only: a subject's results stop once its compression is
-    # below loop.UNLOADED of a maximum where F_s(d_max) > M_h g and its step
+    # below loop.COMPRESSION_UNLOADED of a maximum where F_s(d_max) > M_h g and its step
     # says it has settled (checked every loop.EXIT_BLOCK steps), and its
     # simulation stops there too (a while loop; forward-mode derivatives pass
     # it). A later rebound onto the floor is not part of the results.
