@@ -52,6 +52,11 @@ _batched_each = jax.jit(jax.vmap(loop.simulate, in_axes=(0, None, 0, 0, 0)), sta
 # 28.6x with unroll 4 (XLA fuses the tangent chain across the unrolled steps
 # and recomputes it), 14x with 1; 2 and 4 stay slower than 1.
 GRADIENT_UNROLL = 1
+# Steps per scan iteration of a compliant-floor group without a pad, where
+# cfg asks for the default: 3 ran the kernel 4-6 % faster than 4 on the soft
+# and firm floors in float64 (0-3 % in float32); rigid-floor and padded
+# groups are as fast or faster at 4 (300,000 subjects, AMD EPYC, 2 cores).
+COMPLIANT_UNROLL = 3
 
 
 def gradient_config(cfg: StepConfig, derivative=options.Derivative.FORWARD) -> StepConfig:
@@ -464,6 +469,8 @@ def plan(inputs: ModelInputs, cfg: StepConfig, *, protector=None,
         # a chunk's early exit waits on subjects of about its own length
         at = at[_sorted_by(bounds[at])]
         group_cfg = at_level(base, lv)._replace(layered=pad, rigid_floor=on_rigid)
+        if not pad and not on_rigid and base.unroll == StepConfig._field_defaults["unroll"]:
+            group_cfg = group_cfg._replace(unroll=COMPLIANT_UNROLL)
         if derivative != options.Derivative.REVERSE or trajectory:
             # Every group runs to the batch's latest end (with the early exit,
             # which decides when a subject stops; a subject that has not
