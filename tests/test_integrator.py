@@ -161,6 +161,22 @@ def test_creeping_subjects_run_to_the_same_end_planned_or_plain():
     _assert_planned_equals_plain(p, "exact", "nested")
 
 
+def test_plan_orders_subjects_by_their_bound_to_within_its_key_resolution():
+    # runner._sorted_by: a stable radix sort by 16-bit keys. The sorted values
+    # may step down only by less than 1/65535 of their range (a key's width);
+    # equal values keep their input order; infinities fall back to a float sort.
+    rng = np.random.default_rng(0)
+    values = np.concatenate([rng.uniform(0.05, 0.3, 20000), np.full(50, 0.1)])
+    order = runner._sorted_by(values)
+    assert np.array_equal(np.sort(order), np.arange(values.size))
+    width = (values.max() - values.min()) / 65535
+    assert np.diff(values[order]).min() > -width
+    tied = order[values[order] == 0.1]
+    assert np.all(np.diff(tied) > 0)
+    with_inf = np.array([0.2, np.inf, 0.1])
+    assert runner._sorted_by(with_inf).tolist() == [2, 0, 1]
+
+
 def test_early_exit_changes_no_result_on_heavy_springy_floors():
     # The wide domain (floors 1e4-1e7 N/m, 0.5 mm-20 cm, 10-500 kg/m^3, so up to
     # 4 kg; bodies of 5-60 kg): a heavy, soft floor springs back and compresses
