@@ -926,10 +926,15 @@ def _run_groups(groups, fn, *, inputs, protector=None, chunk_size, devices, prog
             out = out._replace(trajectory={k: v[:, ::stride] for k, v in out.trajectory.items()})
         parts.append(out)
         index.append(group.index)
-    order = np.concatenate(index)
-    back = np.empty_like(order)
-    back[order] = np.arange(order.size)
-    return jax.tree.map(lambda *xs: np.concatenate(xs)[back], *parts)
+    n = sum(i.size for i in index)
+
+    def placed(*xs):
+        # each group's rows written to their places: one pass, no concatenation
+        out = np.empty((n,) + xs[0].shape[1:], xs[0].dtype)
+        for x, at in zip(xs, index):
+            out[at] = x
+        return out
+    return jax.tree.map(placed, *parts)
 
 
 def _gradient_fields(fields):
