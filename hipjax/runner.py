@@ -808,10 +808,6 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
         return dict(reach_m=None if pad is None else pad[rows],
                     tissue_reach_m=None if flesh is None else flesh[rows])
 
-    def subset(rows):
-        return (ModelInputs(*(x[rows] for x in inputs)), None if protector is None else
-                _protector.ProtectorInputs(*(x[rows] for x in protector)))
-
     rows = np.arange(n)
     need = step_need(inputs, cfg.dt, protector, law=cfg.spring_law, **reaches(rows))
     res = None
@@ -819,7 +815,7 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
         if res is not None and show:
             print(f"{rows.size:,} rows again at a finer step (their pad or tissue compressed "
                   "further than the step was planned for)", file=sys.stderr, flush=True)
-        sub, sub_pads = subset(rows)
+        sub, sub_pads = _take(inputs, rows), _take(protector, rows)
         part_plan = plan(sub, cfg, protector=sub_pads, t_end=t_end, need=need[rows],
                          **reaches(rows))
         part = run_plan(part_plan, sub, sub_pads)
@@ -837,7 +833,7 @@ def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):
         # the need again where a reach grew (elsewhere it is the one just run)
         again = rows[grown]
         if again.size:
-            sub, sub_pads = subset(again)
+            sub, sub_pads = _take(inputs, again), _take(protector, again)
             need[again] = step_need(sub, cfg.dt, sub_pads, law=cfg.spring_law,
                                     **reaches(again))
         rows = rows[_levels(need[rows])[0] > old]
@@ -914,9 +910,8 @@ def _run_groups(groups, fn, *, inputs, protector=None, chunk_size, devices, prog
     parts, index = [], []
     total, done = sum(g.index.size for g in groups), 0
     for group in groups:
-        sub = (ModelInputs(*(x[group.index] for x in inputs)),
-               None if protector is None or not group.cfg.layered else
-               _protector.ProtectorInputs(*(x[group.index] for x in protector)))
+        sub = (_take(inputs, group.index),
+               _take(protector, group.index) if group.cfg.layered else None)
         out = _devices.map_chunked(lambda chunk, g=group: fn(chunk, g), sub,
                                    chunk_size=chunk_size, devices=devices, progress=progress,
                                    count=(done, total))
