@@ -10,6 +10,7 @@ import pandas as pd
 from hipjax import frame as _frame
 from hipjax import runner, params as _params, posterior as _posterior, risk as _risk
 from hipjax import options, tissue
+from hipjax.records import TRAJECTORY_KEYS
 from hipjax.subjects import Subjects, resolve
 
 # A curve's default end, in multiples of runner.end_time_s (a bound a
@@ -180,13 +181,14 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
 
 
 def _curves(traj):
-    """A Results trajectory as a long DataFrame: row, then its columns."""
-    parts = []
-    for i in range(traj["time_s"].shape[0]):
-        part = pd.DataFrame({k: np.asarray(v[i], float) for k, v in traj.items()})
-        part.insert(0, "row", i)
-        parts.append(part)
-    return pd.concat(parts, ignore_index=True)
+    """A Results trajectory as a long DataFrame: row, then its columns in
+    records.TRAJECTORY_KEYS' order (a dict of arrays comes back from JAX with
+    its keys sorted)."""
+    n, length = np.shape(traj["time_s"])
+    columns = {"row": np.repeat(np.arange(n), length)}
+    columns.update((k, np.asarray(traj[k], float).reshape(-1)) for k in TRAJECTORY_KEYS)
+    return pd.DataFrame(columns)
+
 
 
 def _quantiles(parameter_set, params, inputs, subjects, pads, cfg, flags, progress):

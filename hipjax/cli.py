@@ -178,12 +178,12 @@ def _check_outputs(args):
     if str(getattr(args, "parameter_set", None) or "").endswith(".json"):
         inputs.append(("--parameter-set", args.parameter_set))
     outputs = []
-    for name in ("output", "plot", "risk_plot"):
+    for name in ("output", "curves", "plot", "risk_plot"):
         path = getattr(args, name, None)
         if not path:
             continue
         io.check_writable(path)
-        if name != "output":
+        if name not in ("output", "curves"):
             plots.check_format(path)
         for flag, given in inputs:
             if io.same_file(path, given):

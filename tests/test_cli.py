@@ -56,6 +56,66 @@ def test_predict_batch_and_bad_row_leaves_no_file(tmp_path):
     assert list(tmp_path.glob(".*tmp")) == []
 
 
+def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys):
+    # Three subjects on three floors, one under a pad: the curves file is in
+    # long format, every row of the input in it, from the table's own run.
+    src = tmp_path / "in.csv"
+    pd.DataFrame({"sex": ["M", "F", "F"], "height_m": [1.757, 1.616, 1.70],
+                  "mass_kg": [88.8, 76.4, 59.6], "floor": ["rigid", "soft", "firm"],
+                  "protector": ["", "", "Hipsaver"]}).to_csv(src, index=False)
+    curves, out, png = tmp_path / "c.csv", tmp_path / "o.csv", tmp_path / "p.png"
+    code, _, err = call(capsys, "predict", "--input", str(src), "--curves", str(curves),
+                        "--output", str(out), "--plot", str(png))
+    assert code == 0, err
+    assert png.stat().st_size > 1000
+    c, table = pd.read_csv(curves), pd.read_csv(out)
+    # Recording the curves changes no number of the table (the results are
+    # those of the first impact; the curve runs on past it).
+    plain = tmp_path / "plain.csv"
+    assert call(capsys, "predict", "--input", str(src), "--output", str(plain))[0] == 0
+    pd.testing.assert_frame_equal(pd.read_csv(plain), table, check_exact=True)
+    assert list(c.columns) == ["row", "time_s", "force_N", "compression_m",
+                               "protector_compression_m", "hip_displacement_m",
+                               "floor_displacement_m"]
+    assert sorted(c.row.unique()) == [0, 1, 2]
+    # The columns are what their names say: the tissue's compression is the
+    # hip's displacement less the pad's compression and the floor's
+    # (d_t = x_h - x_p, x_p = d_p + x_f), to rounding.
+    np.testing.assert_allclose(c.compression_m, c.hip_displacement_m
+                               - c.protector_compression_m - c.floor_displacement_m,
+                               rtol=0, atol=1e-15)
+    assert (c.protector_compression_m[c.row != 2] == 0).all()
+    assert (c.protector_compression_m[c.row == 2] > 0).any()
+    for r, g in c.groupby("row"):
+        # One sample per step of the batch (finer rows strided to it).
+        dt = g.time_s.iloc[1]
+        assert np.allclose(np.diff(g.time_s), dt, rtol=1e-9) and dt == 5e-5
+        # The curve's largest sample against the table's peak, the vertex of
+        # the parabola through it and its neighbours. For a pulse like a half
+        # sine of length 2 t_peak the sample lies at most half a step off the
+        # vertex and below it by at most (pi dt / (2 t_peak))^2 / 8 relative:
+        # 1.9e-6 for t_peak >= 20 ms (these peaks: 23-50 ms; measured up to
+        # 1.5e-7), 3e-6 allowed. Its time is within one step of the peak's.
+        i = g.force_N.idxmax()
+        assert table.time_to_peak_s[r] > 0.02
+        assert g.force_N[i] == pytest.approx(table.peak_force_N[r], rel=3e-6)
+        assert g.force_N[i] <= table.peak_force_N[r] * (1 + 1e-12)
+        assert abs(g.time_s[i] - table.time_to_peak_s[r]) <= dt
+    # Past MAX_CURVE_ROWS the run is refused before it starts, and writes nothing.
+    from hipjax.commands import predict
+
+    big = tmp_path / "big.csv"
+    pd.DataFrame({"sex": ["F"] * (predict.MAX_CURVE_ROWS + 1), "height_m": 1.6,
+                  "mass_kg": 60.0}).to_csv(big, index=False)
+    refused = tmp_path / "refused.csv"
+    code, _, err = call(capsys, "predict", "--input", str(big), "--curves", str(refused))
+    assert code == 2 and "--curves: 1,001 rows" in err and "at most 1,000" in err
+    assert not refused.exists()
+    code, _, err = call(capsys, "predict", "--input", str(src), "--curves", str(out),
+                        "--output", str(out))
+    assert code == 2 and "--output's file too" in err
+
+
 def test_malformed_csv(tmp_path):
     src = tmp_path / "bad.csv"
     src.write_text('sex,height_m,mass_kg\nM,1.7,70\nF,"1.6,60\n')

@@ -62,6 +62,13 @@ SUMMARY = [("peak_force_N", "peak hip force", "N", 1.0, "{:.1f}"),
            ("factor_of_risk", "factor of risk", "", 1.0, "{:.2f}"),
            ("fracture_probability", "fracture prob.", "", 1.0, "{:.3f}")]
 MAX_ROW_WARNINGS = 10  # per-row warnings printed; the output's column has them all
+# --curves writes every time step of every row: at the default step about a
+# third of a megabyte of CSV per subject (2,000-4,000 lines, to twice the
+# end-time bound), so a batch of MAX_CURVE_ROWS is a few hundred megabytes.
+# Larger batches are refused before the run; hipjax.trajectory gives any
+# number of curves from Python.
+MAX_CURVE_ROWS = 1000
+PLOT_ROWS = 10
 
 
 def add(sub, sets):
@@ -75,6 +82,11 @@ def add(sub, sets):
     p.add_argument("--output", help="CSV to write: input columns, values used, results")
     p.add_argument("--json", action="store_true", help="print JSON records")
     p.add_argument("--plot", help="PNG of the force-time curves (the first 10 subjects)")
+    p.add_argument("--curves", help="CSV of every row's force-time curve from the same run "
+                   "as the table, in long format (columns row, counted from 0 in the "
+                   "input's order, time_s, force_N, compression_m, "
+                   "protector_compression_m, hip_displacement_m, floor_displacement_m); "
+                   f"at most {MAX_CURVE_ROWS:,} rows")
     p.add_argument("--gradients", action="store_true", help="add d_peak_d_* columns")
     p.add_argument("--dt", type=c.number(0.0, 1e-2, lo_open=True),
                    help="largest time step in s (5e-5 if not given)")
@@ -133,13 +145,20 @@ def run(args):
     import hipjax
 
     frame, source = subject_frame(args)
-    # The table and the plot come from the same options (the plot's curves
-    # are those of the first rows' very run).
+    if args.curves and len(frame) > MAX_CURVE_ROWS:
+        raise InputError(f"--curves: {len(frame):,} rows; the curves of at most "
+                         f"{MAX_CURVE_ROWS:,} are written (about a third of a megabyte of "
+                         "CSV each): give fewer rows, or call hipjax.trajectory from Python")
+    # The table, the curves and the plot come from the same options (the
+    # plot's curves are those of the first rows' very run).
     run_options = dict(dt=args.dt, scheme=args.scheme, dtype=args.dtype,
                        parameter_set=args.parameter_set, source=source, **c.law_options(args))
+    curves = None
     with flag_errors(), c.printed_warnings():
-        out = hipjax.predict(frame, gradients=args.gradients,
-                             uncertainty=args.uncertainty, **run_options)
+        out = hipjax.predict(frame, gradients=args.gradients, uncertainty=args.uncertainty,
+                             trajectory=bool(args.curves), **run_options)
+    if args.curves:
+        out, curves = out
     flagged = [(i, text) for i, text in enumerate(out["warnings"]) if text]
     for i, text in flagged[:MAX_ROW_WARNINGS]:
         c.warn(f"row {i + 1}: {text}")
@@ -147,7 +166,10 @@ def run(args):
         c.warn(f"{len(flagged) - MAX_ROW_WARNINGS} more row(s) have warnings (the output's "
                "`warnings` column has them all)")
     if args.plot:
-        _plot(frame, out, run_options, args.plot)
+        _plot(frame, out, run_options, args.plot, curves)
+    if curves is not None:
+        c.write_csv(curves, args.curves, f"the curves of {len(out)} row"
+                    f"{'' if len(out) == 1 else 's'} ({len(curves):,} time points)")
     if args.output:
         c.write_csv(out, args.output, f"{len(out)} row{'' if len(out) == 1 else 's'}")
     elif args.json:
@@ -168,16 +190,19 @@ def run(args):
     return 0
 
 
-def _plot(frame, out, run_options, path):
+def _plot(frame, out, run_options, path, curves=None):
     import warnings
 
     import hipjax
     from hipjax import plots
 
-    first = frame.iloc[:10].reset_index(drop=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # said once above
-        curves = hipjax.trajectory(first, **run_options)
+    first = frame.iloc[:PLOT_ROWS].reset_index(drop=True)
+    if curves is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # said once above
+            curves = hipjax.trajectory(first, **run_options)
+    else:
+        curves = curves[curves.row < PLOT_ROWS]
     label = [f"row {i + 1}: {first.sex[i]}, {out.floor[i]}"
              + ("" if out.protector[i] == "none" else f", {out.protector[i]}")
              for i in range(len(first))]
