@@ -56,7 +56,8 @@ def test_predict_batch_and_bad_row_leaves_no_file(tmp_path):
     assert list(tmp_path.glob(".*tmp")) == []
 
 
-def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys):
+def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys,
+                                                                monkeypatch):
     # Three subjects on three floors, one under a pad: the curves file is in
     # long format, every row of the input in it, from the table's own run.
     src = tmp_path / "in.csv"
@@ -114,6 +115,14 @@ def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys
     code, _, err = call(capsys, "predict", "--input", str(src), "--curves", str(out),
                         "--output", str(out))
     assert code == 2 and "--output's file too" in err
+    # More time points than MAX_CURVE_POINTS (here lowered to 1,000): refused
+    # after the run, before any of its files is written.
+    monkeypatch.setattr(predict, "MAX_CURVE_POINTS", 1000)
+    late = [tmp_path / name for name in ("late_c.csv", "late_o.csv", "late.png")]
+    code, _, err = call(capsys, "predict", "--input", str(src), "--curves", str(late[0]),
+                        "--output", str(late[1]), "--plot", str(late[2]))
+    assert code == 2 and "more than the 1,000 written at most" in err, err
+    assert not any(path.exists() for path in late)
 
 
 def test_malformed_csv(tmp_path):

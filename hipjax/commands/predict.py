@@ -68,6 +68,10 @@ MAX_ROW_WARNINGS = 10  # per-row warnings printed; the output's column has them 
 # Larger batches are refused before the run; hipjax.trajectory gives any
 # number of curves from Python.
 MAX_CURVE_ROWS = 1000
+# ... and at most MAX_CURVE_POINTS lines in all (about 1 GB; 1,000 standing
+# falls make 4.9 million), for batches whose common end time is long (a soft
+# custom floor): checked after the run, before any file is written.
+MAX_CURVE_POINTS = 8_000_000
 PLOT_ROWS = 10
 
 
@@ -159,6 +163,11 @@ def run(args):
                              trajectory=bool(args.curves), **run_options)
     if args.curves:
         out, curves = out
+        if len(curves) > MAX_CURVE_POINTS:
+            raise InputError(f"--curves: {len(curves):,} time points over {len(out):,} rows, "
+                             f"more than the {MAX_CURVE_POINTS:,} written at most (their "
+                             "impacts are long): give fewer rows, or call hipjax.trajectory "
+                             "from Python; nothing was written")
     flagged = [(i, text) for i, text in enumerate(out["warnings"]) if text]
     for i, text in flagged[:MAX_ROW_WARNINGS]:
         c.warn(f"row {i + 1}: {text}")
