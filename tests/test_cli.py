@@ -78,7 +78,9 @@ def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys
     assert list(c.columns) == ["row", "time_s", "force_N", "compression_m",
                                "protector_compression_m", "hip_displacement_m",
                                "floor_displacement_m"]
-    assert sorted(c.row.unique()) == [0, 1, 2]
+    # rows counted from 1, as the warnings ("row 2: ...") and the plot count them
+    assert sorted(c.row.unique()) == [1, 2, 3]
+    c["row"] -= 1
     # The columns are what their names say: the tissue's compression is the
     # hip's displacement less the pad's compression and the floor's
     # (d_t = x_h - x_p, x_p = d_p + x_f), to rounding.

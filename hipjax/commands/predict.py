@@ -87,8 +87,8 @@ def add(sub, sets):
     p.add_argument("--json", action="store_true", help="print JSON records")
     p.add_argument("--plot", help="PNG of the force-time curves (the first 10 subjects)")
     p.add_argument("--curves", help="CSV of every row's force-time curve from the same run "
-                   "as the table, in long format (columns row, counted from 0 in the "
-                   "input's order, time_s, force_N, compression_m, "
+                   "as the table, in long format (columns row, counted from 1 in the "
+                   "input's order as in the warnings, time_s, force_N, compression_m, "
                    "protector_compression_m, hip_displacement_m, floor_displacement_m); "
                    f"at most {MAX_CURVE_ROWS:,} rows")
     p.add_argument("--gradients", action="store_true", help="add d_peak_d_* columns")
@@ -177,7 +177,9 @@ def run(args):
     if args.plot:
         _plot(frame, out, run_options, args.plot, curves)
     if curves is not None:
-        c.write_csv(curves, args.curves, f"the curves of {len(out)} row"
+        # rows counted from 1, as the warnings and the plot count them
+        c.write_csv(curves.assign(row=curves.row + 1), args.curves,
+                    f"the curves of {len(out)} row"
                     f"{'' if len(out) == 1 else 's'} ({len(curves):,} time points)")
     if args.output:
         c.write_csv(out, args.output, f"{len(out)} row{'' if len(out) == 1 else 's'}")
