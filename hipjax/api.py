@@ -190,7 +190,6 @@ def _curves(traj):
     return pd.DataFrame(columns)
 
 
-
 def _quantiles(parameter_set, params, inputs, subjects, pads, cfg, flags, progress):
     """Predictive quantiles of every row's peak over the set's posterior draws,
     all draws of all rows in one batch through simulate_batch."""
