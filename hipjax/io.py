@@ -87,6 +87,10 @@ def _check_records(path):
 def check_writable(path):
     """InputError now, before any work, if `path` cannot be written. Nothing
     is created: a refused run leaves no folders behind."""
+    if str(path).endswith(("/", os.sep)):
+        # Path() drops the separator: "out/" would be written as a file "out"
+        raise InputError("ends with a path separator, so it names a folder: an output is a "
+                         "file (give its name too, e.g. out/results.csv)", source=path)
     path = Path(path)
     if path.is_dir():
         raise InputError("is a folder, not a file", source=path)

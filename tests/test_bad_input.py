@@ -165,6 +165,13 @@ def test_unwritable_output_is_refused_before_the_run(tmp_path):
                      "--output", str(blocker / "out.csv")])
     assert code == 2
     assert list(tmp_path.iterdir()) == [blocker]
+    # a path that ends with a separator names a folder, even one not made yet:
+    # refused (Path() would drop the "/" and write a file of that name)
+    for flag in ("--output", "--curves", "--plot"):
+        code = cli.main(["predict", "--sex", "F", "--height-m", "1.6", "--mass-kg", "60",
+                         flag, str(tmp_path / "results") + "/"])
+        assert code == 2
+        assert list(tmp_path.iterdir()) == [blocker]
 
 
 def test_extra_columns_pass_through_with_a_warning():
