@@ -56,6 +56,15 @@ def _check_records(path):
             reader = csv.reader(fh, skipinitialspace=True)
             header = next(reader, [])
             names = [h.strip() for h in header]
+            seps = [name for sep, name in ((";", "';'"), ("\t", "tabs"), ("|", "'|'"))
+                    if len(names) == 1 and sep in names[0]]
+            if seps:
+                # a spreadsheet's export in a locale with decimal commas, a TSV, ...
+                sep = seps[0]
+                raise InputError(f"the header is one column, {names[0][:60]!r}: the file "
+                                 f"looks separated by {sep}; hipjax reads columns "
+                                 "separated by commas, with '.' as the decimal point",
+                                 source=path)
             repeated = sorted({h for h in names if names.count(h) > 1})
             if repeated:
                 raise InputError(f"column(s) {repeated} appear more than once in the header",

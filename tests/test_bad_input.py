@@ -155,6 +155,24 @@ def test_a_huge_cell_is_refused_naming_its_line(tmp_path):
             io.read_table(path)
 
 
+def test_a_file_with_another_separator_says_so_before_counting_fields(tmp_path):
+    # A spreadsheet saved in a locale with decimal commas writes ';' between
+    # fields: the header then reads as one column, which the error names.
+    from hipjax import io
+
+    path = tmp_path / "subjects.csv"
+    for text, sep in (("sex;height_m;mass_kg\nF;1,6;60\n", "';'"),
+                      ("sex\theight_m\tmass_kg\nF\t1.6\t60\n", "tabs"),
+                      ("sex|height_m|mass_kg\nF|1.6|60\n", "'\\|'")):
+        path.write_text(text)
+        with pytest.raises(hipjax.InputError, match=f"looks separated by {sep}"):
+            io.read_table(path)
+    # a one-column file without any of them reads as one column (predict then
+    # names the missing ones)
+    path.write_text("sex\nF\n")
+    assert list(io.read_table(path).columns) == ["sex"]
+
+
 def test_unwritable_output_is_refused_before_the_run(tmp_path):
     from hipjax import cli
 
