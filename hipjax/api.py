@@ -311,5 +311,7 @@ def trajectory(frame, **options_of_predict):
     protector, spring, law, contact, dtype and steps): a long DataFrame with
     columns row, time_s, force_N (on the femur), compression_m (the
     tissue's), protector_compression_m (0 without one), hip_displacement_m
-    and floor_displacement_m, at the batch's time step."""
+    and floor_displacement_m, at the batch's time step. `row` is the
+    subject's position in `frame`, from 0 (not its index label: the table
+    predict returns keeps frame's index, so `table.iloc[row]` is its row)."""
     return predict(frame, trajectory=True, progress=False, **options_of_predict)[1]
