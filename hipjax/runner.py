@@ -868,7 +868,12 @@ def _put(rows):
 def _as_protector(protector, inputs):
     if protector is None:
         return None
-    protector = _protector.ProtectorInputs(*(np.asarray(x) for x in protector))
+    # the pad's numbers in the subjects' dtype (float32 is an opt-in for the
+    # whole run; mixed, the pad's compression guess would fail on the types)
+    real = np.asarray(inputs.effective_mass_kg).dtype
+    protector = _protector.ProtectorInputs(*(
+        np.asarray(x) if np.asarray(x).dtype == bool else np.asarray(x, real)
+        for x in protector))
     n = inputs.effective_mass_kg.shape[0]
     if protector.present.shape != (n,):
         raise ValueError(f"protector has {protector.present.shape} rows; the batch has {n}")

@@ -102,6 +102,27 @@ def test_float32_is_opt_in_and_close():
     np.testing.assert_allclose(f32.peak_force_N, f64.peak_force_N, rtol=1e-3)
 
 
+def test_float32_covers_padded_rows():
+    # Rows with a pad run in the dtype asked for too: the pad's numbers are
+    # cast to the subjects' dtype (runner._as_protector; they were float64
+    # beside float32 subjects, and the pad's compression guess failed on the
+    # mixed types). Within float32's
+    # stated 1e-3 of float64 (measured 9e-5 on 400 rows); and not float64 in
+    # disguise: some peak differs by more than float64's round-off.
+    from hipjax import population
+
+    n = 24
+    f = population.cohort(n, seed=3).assign(
+        floor=np.resize(["rigid", "soft", "firm"], n),
+        protector=np.resize(["Hipsaver", "Safehip Soft", "Safehip Classic", "none"], n))
+    f64 = hipjax.predict(f)
+    f32 = hipjax.predict(f, dtype="float32")
+    np.testing.assert_allclose(f32.peak_force_N, f64.peak_force_N, rtol=1e-3)
+    padded = (f.protector != "none").to_numpy()
+    assert np.abs(f32.peak_force_N[padded] / f64.peak_force_N[padded] - 1).max() > 1e-9
+    np.testing.assert_array_equal(f32.time_step_s, f64.time_step_s)
+
+
 def test_partitioned_scheme_runs_close_to_monolithic():
     mono = hipjax.predict(frame())
     part = hipjax.predict(frame(), scheme="partitioned")
