@@ -209,6 +209,8 @@ def _quantiles(parameter_set, params, inputs, subjects, pads, cfg, flags, progre
         stiffness_N_per_m=tiled.stiffness_N_per_m * jnp.exp(jnp.asarray(log_k.ravel())),
         damping_N_s_per_m=tiled.damping_N_s_per_m * jnp.exp(jnp.asarray(log_c.ravel())))
     tiled = _posterior.moved_inputs(draws, tiled, subjects, n_draws)
+    # the draws' factors are float64: back to the run's dtype (float32 opt-in)
+    tiled = runner.cast(tiled, jnp.asarray(inputs.effective_mass_kg).dtype)
     tiled_pads = None if pads is None else jax.tree_util.tree_map(tile, pads)
     # Softer draws peak later: the end of the latest draw.
     draw_cfg = runner.config(tiled, dt=cfg.dt, protector=tiled_pads)

@@ -123,6 +123,18 @@ def test_float32_covers_padded_rows():
     np.testing.assert_array_equal(f32.time_step_s, f64.time_step_s)
 
 
+def test_float32_covers_the_predictive_interval():
+    # The posterior draws' factors are float64; the draws' run takes the
+    # subjects' dtype again (it failed on the mixed types, with or without a
+    # pad). The quantiles within float32's 1e-3 of float64's.
+    f = pd.DataFrame({"sex": ["F", "M"], "height_m": [1.6, 1.8], "mass_kg": [60.0, 85.0],
+                      "protector": ["Hipsaver", "none"]})
+    q = [f"peak_force_q{p}_N" for p in ("05", "50", "95")]
+    f64, f32 = (hipjax.predict(f, parameter_set="hipjax-calibrated", uncertainty=True,
+                               dtype=d)[q].to_numpy() for d in ("float64", "float32"))
+    np.testing.assert_allclose(f32, f64, rtol=1e-3)
+
+
 def test_partitioned_scheme_runs_close_to_monolithic():
     mono = hipjax.predict(frame())
     part = hipjax.predict(frame(), scheme="partitioned")
