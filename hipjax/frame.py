@@ -14,6 +14,7 @@ import pandas as pd
 
 from hipjax import data, fall, protector, tissue
 from hipjax.errors import InputError
+from hipjax.io import OTHER_SEPARATORS
 from hipjax.subjects import Subjects
 
 # column -> (lowest, highest, lowest is exclusive)
@@ -131,7 +132,8 @@ def check_columns(frame, source, allowed=()):
     missing = [c for c in REQUIRED if c not in frame.columns]
     if missing:
         hint = ""
-        if len(frame.columns) == 1 and any(sep in str(frame.columns[0]) for sep in ";\t|"):
+        if len(frame.columns) == 1 and any(char in str(frame.columns[0])
+                                           for char, _ in OTHER_SEPARATORS):
             hint = (f" (the header is one column, '{frame.columns[0]}': columns must be "
                     "separated by commas)")
         raise InputError(f"missing required column(s) {missing}{hint}", source=source)

@@ -19,6 +19,8 @@ MAX_CELL_CHARACTERS = 10_000
 # csv reads cells up to this length (a longer one stops it, and the error
 # names the line): whatever the reader holds in memory at once is bounded
 READ_CELL_CHARACTERS = 10 * MAX_CELL_CHARACTERS
+# Separators other than the comma, as an error names them.
+OTHER_SEPARATORS = ((";", "';'"), ("\t", "tabs"), ("|", "'|'"))
 
 
 def read_table(path):
@@ -56,11 +58,11 @@ def _check_records(path):
             reader = csv.reader(fh, skipinitialspace=True)
             header = next(reader, [])
             names = [h.strip() for h in header]
-            seps = [name for sep, name in ((";", "';'"), ("\t", "tabs"), ("|", "'|'"))
-                    if len(names) == 1 and sep in names[0]]
-            if seps:
-                # a spreadsheet's export in a locale with decimal commas, a TSV, ...
-                sep = seps[0]
+            # one column holding another separator: a spreadsheet's export in a
+            # locale with decimal commas, a TSV, ...
+            sep = next((name for char, name in OTHER_SEPARATORS if char in names[0]),
+                       None) if len(names) == 1 else None
+            if sep:
                 raise InputError(f"the header is one column, {names[0][:60]!r}: the file "
                                  f"looks separated by {sep}; hipjax reads columns "
                                  "separated by commas, with '.' as the decimal point",

@@ -872,8 +872,7 @@ def _as_protector(protector, inputs):
     # whole run; mixed, the pad's compression guess would fail on the types)
     real = np.asarray(inputs.effective_mass_kg).dtype
     protector = _protector.ProtectorInputs(*(
-        np.asarray(x) if np.asarray(x).dtype == bool else np.asarray(x, real)
-        for x in protector))
+        x if x.dtype == bool else x.astype(real, copy=False) for x in map(np.asarray, protector)))
     n = inputs.effective_mass_kg.shape[0]
     if protector.present.shape != (n,):
         raise ValueError(f"protector has {protector.present.shape} rows; the batch has {n}")

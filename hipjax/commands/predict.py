@@ -85,7 +85,8 @@ def add(sub, sets):
                    "subject flags then do not apply")
     p.add_argument("--output", help="CSV to write: input columns, values used, results")
     p.add_argument("--json", action="store_true", help="print JSON records")
-    p.add_argument("--plot", help="PNG of the force-time curves (the first 10 subjects)")
+    p.add_argument("--plot", help=f"PNG of the force-time curves (the first {PLOT_ROWS} "
+                   "subjects)")
     p.add_argument("--curves", help="CSV of every row's force-time curve from the same run "
                    "as the table, in long format (columns row, counted from 1 in the "
                    "input's order as in the warnings, time_s, force_N, compression_m, "
