@@ -131,11 +131,26 @@ def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200,
                        spring=options.SPRING_FOR_RESULTS,
                        parameter_set=None, progress=None, spring_law=None, contact=None):
     """Sobol indices of hipjax's peak force. base: dict of fixed predict
-    columns (sex, floor, fall, ...); distributions over predict input columns;
-    spring_law, contact: as predict's (default: the parameter set's own)."""
+    columns (sex, floor, fall, protector, ...); distributions over predict
+    input columns, the protector_* columns among them when base's protector
+    is 'custom' (every sample then wears that pad: its columns fixed in base
+    or varied); spring_law, contact: as predict's (default: the parameter
+    set's own)."""
     from hipjax import api, frame as _frame
 
-    ranges = {k: v for k, v in _frame.RANGES.items() if not k.startswith("protector_")}
+    custom_pad = str(base.get("protector", "none")).lower() == "custom"
+    ranges = {k: v for k, v in _frame.RANGES.items()
+              if custom_pad or not k.startswith("protector_")}
+    pad_varied = sorted(k for k in distributions if k in _frame.PAD_COLUMNS)
+    if pad_varied and not custom_pad:
+        raise ValueError(f"{', '.join(pad_varied)} can vary only on a custom pad "
+                         "(protector 'custom'), not on "
+                         f"'{base.get('protector', 'none')}'")
+    if custom_pad:
+        missing = [k for k in ("protector_thickness_m", "protector_stiffness_N_per_m")
+                   if k not in distributions and k not in base]
+        if missing:
+            raise ValueError(f"a custom pad needs {' and '.join(missing)}, fixed or varied")
     check(distributions, ranges)
 
     def f(x):

@@ -37,6 +37,37 @@ def test_sobol_ishigami_against_published_indices():
     assert np.all(est.ST_high - est.ST_low < 0.06)
 
 
+def test_sobol_samples_wear_the_protector_they_are_given():
+    # The indices equal those of the same samples (same seed) run through
+    # hipjax.predict with the pad in every row (padded peaks: SciPy-checked in
+    # test_protector.py); 1e-9 allows for the summation order of one batch
+    # against another. The pad must change them: a pad lost on the way would
+    # give the bare rows' indices.
+    dist = {"velocity_m_s": ("uniform", 2.0, 4.0), "mass_kg": ("uniform", 50.0, 90.0)}
+    custom = {"protector": "custom", "protector_stiffness_N_per_m": 2e5,
+              "protector_plateau_force_N": 2000.0, "protector_load_share": 0.3}
+    pad_dist = {"protector_thickness_m": ("uniform", 0.005, 0.03), **dist}
+    base = {"sex": "F", "height_m": 1.65, "floor": "rigid", "fall": "jackknife"}
+    bare = sobol.peak_force_indices({**base, "protector": "none"}, dist, 32, seed=2,
+                                    bootstrap=10)
+    for fixed, varied in (({"protector": "Hipsaver"}, dist), (custom, pad_dist)):
+        got = sobol.peak_force_indices({**base, **fixed}, varied, 32, seed=2, bootstrap=10)
+
+        def f(x):
+            frame = pd.DataFrame(x, columns=list(varied)).assign(**base, **fixed)
+            return hipjax.predict(frame).peak_force_N
+
+        ref = sobol.indices(f, varied, 32, seed=2, bootstrap=10)
+        columns = ["S1", "S1_low", "S1_high", "ST", "ST_low", "ST_high"]
+        np.testing.assert_allclose(got[columns], ref[columns], rtol=1e-9, atol=1e-12)
+        shared = got.set_index("input").loc[list(dist), "ST"].to_numpy()
+        assert np.abs(shared - bare["ST"].to_numpy()).max() > 1e-3, fixed
+    with pytest.raises(ValueError, match="protector_thickness_m can vary only on a custom pad"):
+        sobol.peak_force_indices({**base, "protector": "Hipsaver"}, pad_dist, 16)
+    with pytest.raises(ValueError, match="a custom pad needs protector_stiffness_N_per_m"):
+        sobol.peak_force_indices({**base, "protector": "custom"}, pad_dist, 16)
+
+
 def test_elasticities_against_finite_differences():
     frame = pd.DataFrame({"sex": ["M", "F"], "height_m": [1.757, 1.70], "mass_kg": [88.8, 59.6],
                           "floor": ["rigid", "soft"], "tissue_damping_N_s_per_m": [600.0, 500.0]})

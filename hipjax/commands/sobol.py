@@ -11,7 +11,12 @@ def add(sub, sets):
                       "hipjax sobol --vary velocity_m_s=uniform:2.5,4 "
                       "--vary effective_mass_kg=uniform:20,40 --floor soft --base-samples 2048",
                       "hipjax sobol --vary height_m=uniform:1.5,1.9 "
-                      "--vary mass_kg=uniform:50,90 --json")
+                      "--vary mass_kg=uniform:50,90 --json",
+                      "hipjax sobol --vary protector_thickness_m=uniform:0.005,0.03 "
+                      "--vary protector_stiffness_N_per_m=lognormal:2e5,1 "
+                      "--vary mass_kg=uniform:50,90",
+                      "hipjax sobol --vary velocity_m_s=uniform:2,4 --vary mass_kg=uniform:50,90 "
+                      "--protector Hipsaver")
     g.add_argument("--vary", action="append", required=True,
                    help="COLUMN=KIND:A,B, a numeric predict input column with KIND uniform "
                         "(low,high), normal (mean,sd) or lognormal (median,sd of log); "
@@ -25,8 +30,14 @@ def add(sub, sets):
     g.add_argument("--fall", default="jackknife", type=str.lower,
                    choices=["jackknife", "pointmass", "given", "video"],
                    help="fall model (varied velocity or effective mass override it)")
+    g.add_argument("--drop-height-m", type=c.number(0.0, 2.0, lo_open=True), default=None,
+                   help="drop height of a pointmass fall (m), unless varied")
     g.add_argument("--floor", default="rigid", type=c.floor_name("custom"),
                    help="floor name, for every sample")
+    g.add_argument("--protector", default="none", type=c.protector_name("none"),
+                   help="a protector of data/protector_models.csv worn in every sample")
+    c.add_pad_flags(g, "a custom pad worn in every sample (its properties fixed, unless "
+                       "varied as protector_* columns)")
     g.add_argument("--base-samples", type=c.number(16, 1_000_000, integer=True), default=2000,
                    help="base sample size N (N (d + 2) simulations for d varied inputs)")
     g.add_argument("--seed", type=c.number(0, None, integer=True), default=0,
@@ -60,11 +71,13 @@ def run(args):
     if args.floor == "custom" and missing:
         raise InputError(f"--floor custom: vary its {' and '.join(missing)} too (--vary "
                          f"{missing[0]}=uniform:A,B), or name a catalogue floor")
+    base = {"sex": args.sex, "floor": args.floor, "fall": args.fall}
+    for column, value in (("height_m", args.height_m), ("mass_kg", args.mass_kg)):
+        if column not in dist:
+            base[column] = value
+    base.update(_drop_height(args, dist))
+    base.update(_pad(args, dist))
     try:
-        base = {"sex": args.sex, "floor": args.floor, "fall": args.fall}
-        for column, value in (("height_m", args.height_m), ("mass_kg", args.mass_kg)):
-            if column not in dist:
-                base[column] = value
         with c.printed_warnings():
             table = sobol.peak_force_indices(base, dist, args.base_samples, seed=args.seed,
                                              parameter_set=args.parameter_set,
@@ -78,5 +91,54 @@ def run(args):
     if args.output:
         c.write_csv(table, args.output)
     if args.plot:
-        c.save_plot(plots.sobol_bars(table), args.plot)
+        pad = base["protector"]
+        setting = f"{args.floor} floor, " + ("no protector" if pad == "none" else
+                                             "custom pad" if pad == "custom" else pad)
+        c.save_plot(plots.sobol_bars(table, title=f"Sobol indices of the peak force "
+                                     f"({setting})"), args.plot)
     return 0
+
+
+def _drop_height(args, dist):
+    """{drop_height_m: value} for a pointmass fall's fixed drop height, or {}."""
+    varied = "drop_height_m" in dist
+    if args.fall != "pointmass":
+        if args.drop_height_m is not None or varied:
+            raise InputError(f"the drop height is used by a pointmass fall only (--fall "
+                             f"pointmass), not by --fall {args.fall}")
+        return {}
+    if varied and args.drop_height_m is not None:
+        raise InputError("--drop-height-m and --vary drop_height_m: give the drop height "
+                         "one way")
+    if not varied and args.drop_height_m is None:
+        raise InputError("--fall pointmass needs --drop-height-m, or --vary "
+                         "drop_height_m=uniform:A,B")
+    return {} if varied else {"drop_height_m": args.drop_height_m}
+
+
+def _pad(args, dist):
+    """The protector columns every sample has: a catalogue protector, or a
+    custom pad from the --pad-* flags and the varied protector_* columns."""
+    fields = {f"protector_{field}": getattr(args, dest) for dest, field, _ in c.pad_flags()
+              if getattr(args, dest) is not None}
+    varied = [k for k in dist if k.startswith("protector_")]
+    if not fields and not varied:
+        return {"protector": args.protector}
+    if args.protector != "none":
+        raise InputError(f"--protector '{args.protector}' and a custom pad (--pad-* flags or "
+                         "varied protector_* columns): give one")
+    twice = sorted(set(fields) & set(varied))
+    if twice:
+        raise InputError(f"{_pad_flag(twice[0])} and --vary {twice[0]}: give the pad's "
+                         "property one way")
+    missing = [k for k in ("protector_thickness_m", "protector_stiffness_N_per_m")
+               if k not in fields and k not in varied]
+    if missing:
+        raise InputError(f"a custom pad needs {' and '.join(map(_pad_flag, missing))} "
+                         f"(or --vary {missing[0]}=uniform:A,B)")
+    return {"protector": "custom", **fields}
+
+
+def _pad_flag(column):
+    """The --pad-* flag of a protector_* column."""
+    return c.flag("pad_" + column.removeprefix("protector_"))
