@@ -55,7 +55,9 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     """Peak hip force of every subject of `frame`, in one compiled call.
 
     Main arguments:
-        frame: a DataFrame with one row per subject. Required columns `sex`
+        frame: a DataFrame with one row per subject (or what
+            hipjax.frame.as_frame reads as one: a dict of one subject's
+            values or of columns, a Series, a list of dicts). Required columns `sex`
             (M/F), `height_m`, `mass_kg`; optional `fall`, `drop_height_m`,
             `velocity_m_s`, `effective_mass_kg`, `floor`, the floor and tissue
             columns of hipjax.frame.INPUT_COLUMNS. An empty cell means: use the
@@ -117,8 +119,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     Raises:
         hipjax.InputError: bad input, naming the row, the column and the range.
     """
-    if not isinstance(frame, pd.DataFrame):
-        raise TypeError(f"frame must be a pandas DataFrame, not {type(frame).__name__}")
+    frame = _frame.as_frame(frame)
     inputs, subjects, floors, flags, params = prepare(
         frame, parameter_set=parameter_set, source=source, allowed=allowed_columns)
     spring_law, contact = laws(params, spring_law, contact)

@@ -6,6 +6,7 @@ header), the column and the valid range.
 """
 
 import difflib
+import os
 import types
 import warnings
 
@@ -56,6 +57,35 @@ BMI_RANGE = (17.0, 38.0)
 BMI_LIMITS = (10.0, 80.0)
 
 _SEX = {"f": "F", "female": "F", "m": "M", "male": "M"}
+
+
+def as_frame(subjects):
+    """The subjects as a DataFrame: a DataFrame as it is; one subject as a
+    dict of scalars or a Series (one row); a dict of equal-length columns; a
+    list of dicts (one row each). TypeError for anything else."""
+    from collections.abc import Mapping
+
+    if isinstance(subjects, pd.DataFrame):
+        return subjects
+    if isinstance(subjects, pd.Series):
+        return subjects.to_frame().T.reset_index(drop=True)
+    if isinstance(subjects, Mapping):
+        if all(np.ndim(v) == 0 for v in subjects.values()):
+            return pd.DataFrame([dict(subjects)])
+        lengths = {k: np.shape(v)[0] if np.ndim(v) == 1 else None
+                   for k, v in subjects.items() if np.ndim(v) != 0}
+        if any(n is None for n in lengths.values()) or len(set(lengths.values())) > 1:
+            raise TypeError("a dict of subjects needs one scalar or one 1-D column of the "
+                            f"same length per key; got lengths {lengths}")
+        return pd.DataFrame(dict(subjects))
+    if isinstance(subjects, (list, tuple)) and all(isinstance(x, Mapping) for x in subjects):
+        return pd.DataFrame(list(subjects))
+    if isinstance(subjects, (str, os.PathLike)):
+        raise TypeError(f"subjects is a path ({str(subjects)!r}); read the CSV first: "
+                        "hipjax.io.read_table(path) or pandas.read_csv(path)")
+    raise TypeError("subjects must be a pandas DataFrame (one row per subject), a dict "
+                    "(one subject's values, or columns), a Series or a list of dicts, not "
+                    f"{type(subjects).__name__}")
 
 
 def _text(frame, column, default):

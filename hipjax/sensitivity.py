@@ -61,7 +61,8 @@ def _as_given(subjects, inputs):
 
 def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESULTS,
           protector=None, spring_law=None, contact=None, source="input"):
-    """Derivatives and elasticities of the peak force for every subject.
+    """Derivatives and elasticities of the peak force for every subject of
+    `frame` (predict's columns; anything hipjax.frame.as_frame reads).
 
     Returns a long DataFrame: row, quantity, value, d_peak, elasticity, and
     `through`: "direct" for a quantity held as given, "model" for height and
@@ -77,6 +78,7 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     spring_law, contact: as predict's (default: the parameter set's own).
     source: the frame's name in an input error (as predict's).
     """
+    frame = _frame.as_frame(frame)
     inputs, subjects, floors, _, params = api.prepare(frame, parameter_set=parameter_set,
                                                        source=source)
     pads, _ = _frame.to_protectors(frame, source=source, default=protector or "none")

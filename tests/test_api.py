@@ -34,6 +34,34 @@ def test_batch_equals_one_by_one():
         assert one.peak_force_N[0] == pytest.approx(batch.peak_force_N[i], rel=1e-12)
 
 
+def test_a_dict_a_series_or_a_list_of_dicts_is_read_as_the_frame_it_means():
+    # Each form against the DataFrame it stands for, run the same way: the
+    # peaks equal exactly (the same rows in the same batch).
+    table = pd.DataFrame({"sex": ["F", "M"], "height_m": [1.62, 1.78],
+                          "mass_kg": [60.0, 80.0], "floor": ["soft", "rigid"]})
+    both = hipjax.predict(table).peak_force_N.to_numpy()
+    first = hipjax.predict(table.iloc[[0]]).peak_force_N.to_numpy()
+    forms = {"columns": (table.to_dict("list"), both),
+             "records": (table.to_dict("records"), both),
+             "one subject": (table.iloc[0].to_dict(), first),
+             "a row": (table.iloc[0], first),
+             "a scalar beside columns": ({**table.to_dict("list"), "floor": "soft"},
+                                         hipjax.predict(table.assign(floor="soft")).peak_force_N)}
+    for name, (form, expected) in forms.items():
+        out = hipjax.predict(form)
+        np.testing.assert_array_equal(out.peak_force_N.to_numpy(), np.asarray(expected),
+                                      err_msg=name)
+        assert list(out.index) == list(range(len(expected))), name
+    with pytest.raises(TypeError, match="same length per key"):
+        hipjax.predict({"sex": ["F"], "height_m": [1.62, 1.7], "mass_kg": 60.0})
+    with pytest.raises(TypeError, match="read the CSV first"):
+        hipjax.predict("subjects.csv")
+    with pytest.raises(TypeError, match="not int"):
+        hipjax.predict(3)
+    with pytest.raises(hipjax.InputError, match="missing required column"):
+        hipjax.predict([])
+
+
 def test_no_recompilation_for_same_shape():
     f = frame()
     hipjax.predict(f)
