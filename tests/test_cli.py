@@ -29,6 +29,39 @@ def call(capsys, *args):
     return code, out, err
 
 
+def test_a_custom_protector_from_the_flags_is_the_one_its_columns_give(capsys):
+    # One subject with a custom pad from predict's --protector-* flags: the
+    # JSON record equals hipjax.predict of the frame with those columns
+    # (padded peaks: SciPy-checked in test_protector.py), and the one-line
+    # summary shows the pad's compression. sensitivity takes the same flags.
+    pad = {"protector_thickness_m": 0.015, "protector_stiffness_N_per_m": 4e5,
+           "protector_plateau_force_N": 2000.0, "protector_load_share": 0.3}
+    flags = [arg for column, value in pad.items()
+             for arg in ("--" + column.replace("_", "-"), str(value))]
+    subject = ["--sex", "F", "--height-m", "1.62", "--mass-kg", "60"]
+    code, out, err = call(capsys, "predict", *subject, "--protector", "custom", *flags,
+                          "--json")
+    assert code == 0, err
+    got = json.loads(out)[0]
+    ref = hipjax.predict(pd.DataFrame([{"sex": "F", "height_m": 1.62, "mass_kg": 60.0,
+                                        "protector": "custom", **pad}])).iloc[0]
+    assert got["protector"] == "custom"
+    for column in ("peak_force_N", "max_protector_compression_m", "time_to_peak_s"):
+        # --json writes 10 decimals (pandas' to_json): 5e-11 of rounding.
+        assert got[column] == pytest.approx(ref[column], rel=1e-12, abs=1e-10), column
+    bare = hipjax.predict(pd.DataFrame([{"sex": "F", "height_m": 1.62, "mass_kg": 60.0}]))
+    assert got["peak_force_N"] < 0.95 * bare.peak_force_N[0]
+    code, out, err = call(capsys, "predict", *subject, "--protector", "custom", *flags)
+    assert code == 0 and f"pad compression: {ref.max_protector_compression_m * 1e3:.2f} mm" in out
+    code, out, err = call(capsys, "predict", *subject, *flags)
+    assert code == 2 and "used only by protector=custom" in err
+    code, out, err = call(capsys, "sensitivity", *subject, "--protector", "custom", *flags,
+                          "--json")
+    assert code == 0, err
+    assert {"protector_thickness_m", "protector_plateau_force_N"} <= {
+        r["quantity"] for r in json.loads(out)}
+
+
 def test_predict_one_subject_json():
     r = run("predict", "--sex", "F", "--height-m", "1.70", "--mass-kg", "59.6", "--fall",
             "pointmass", "--drop-height-m", "0.05", "--floor", "soft", "--json")

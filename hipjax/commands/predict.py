@@ -46,8 +46,23 @@ def _subject_flags():
          "tissue stiffness factor (gelatine: 2)"),
         ("third_stage_factor", num("third_stage_factor"),
          "third-stage tangent factor (2.74 or 3.36)"),
-        ("protector", str, "none (default) or a protector of data/protector_models.csv"),
+        ("protector", str, "none (default), a protector of data/protector_models.csv, or "
+                           "custom (with --protector-thickness-m and "
+                           "--protector-stiffness-N-per-m)"),
+        *((column, num(column), f"a custom protector's {text}")
+          for column, text in _PAD_TEXT.items()),
     ]
+
+
+# The custom protector's columns (hipjax.frame.PAD_COLUMNS), as flags.
+_PAD_TEXT = {"protector_thickness_m": "pad thickness (m)",
+             "protector_stiffness_N_per_m": "initial pad stiffness (N/m)",
+             "protector_plateau_force_N": "collapse plateau force (N; none if not given)",
+             "protector_densification_strain": "crush depth / thickness (0.8 if not given)",
+             "protector_damping_N_s_per_m": "pad damping (N s/m; 0 if not given)",
+             "protector_mass_kg": "pad mass (kg; 0.08 if not given)",
+             "protector_load_share": "share of the force diverted past the trochanter "
+                                     "while the pad is uncrushed (0 if not given)"}
 
 
 SUMMARY = [("peak_force_N", "peak hip force", "N", 1.0, "{:.1f}"),
@@ -232,6 +247,8 @@ def _one(r, args, columns):
         print(f"{'90 % predictive':>18s}: {r.peak_force_q05_N:.1f} - "
               f"{r.peak_force_q95_N:.1f} N (median {r.peak_force_q50_N:.1f})")
     print(f"{'protector':>18s}: {r.protector}")
+    if "max_protector_compression_m" in columns and r.protector != "none":
+        print(f"{'pad compression':>18s}: {r.max_protector_compression_m * 1e3:.2f} mm")
     print(f"{'tissue law':>18s}: {r.spring_law if 'spring_law' in columns else ''}".rstrip())
     if "contact" in columns:
         print(f"{'tissue damping law':>18s}: {r.contact}")

@@ -19,9 +19,10 @@ def add(sub, sets):
     s.add_argument("--json", action="store_true", help="print the mean elasticities as JSON")
     s.add_argument("--plot", help="PNG tornado plot of the mean elasticities")
     s.add_argument("--parameter-set", default=None, help=sets)
-    s.add_argument("--protector", default=None, type=c.protector_name("none"),
+    s.add_argument("--protector", default=None, type=c.protector_name("none", "custom"),
                    help="a protector of data/protector_models.csv for rows without a "
-                   "`protector` cell (none if not given)")
+                   "`protector` cell (none if not given), or custom (with the "
+                   "--protector-* flags or columns)")
     c.add_law_flags(s)
     s.set_defaults(func=run)
 
