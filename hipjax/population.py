@@ -18,6 +18,7 @@ import optax
 import pandas as pd
 
 from hipjax import api, data, devices, runner, options, protector, risk
+from hipjax import frame as _frame
 from hipjax.subjects import Subjects, resolve
 
 DEFAULT_COHORT = {
@@ -141,7 +142,9 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     cohort's mean or quantile peak), rigid_N, attenuation_pct (of peak_N
     against the rigid floor), max_deflection_fraction (largest floor
     deflection over thickness in the cohort), limit (the constraint),
-    feasible, on_bound (which bounds the optimum sits on), converged (the
+    feasible, on_bound (which bounds the optimum sits on), protectors (the
+    cohort's protectors, from its `protector` column, worn on every floor:
+    {name: subjects}, 'none' for bare ones), converged (the
     design keeps the constraint and the last round moved z by less than
     1e-3 or changed the peak by less than 1e-3 of it), history
     (the Lagrangian by step); and `score` and `deflection`, the peak and the
@@ -167,17 +170,21 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
 
     inputs, subjects, _, _, params = at_floor(np.sqrt(np.prod(stiffness_bounds)),
                                               np.sqrt(np.prod(thickness_bounds)))
+    # The cohort's own protectors (its `protector` column), worn on every floor.
+    pads, pad_names = _frame.to_protectors(frame)
+    pads = pads if pads.present.any() else None
+    worn = {str(k): int(v) for k, v in pd.Series(pad_names).value_counts(sort=False).items()}
     # The smooth spring: its gradients drive the optimiser.
     law, cont = api.laws(params, spring_law, contact)
     cfg = runner.config(inputs, spring=options.SPRING_FOR_GRADIENTS, spring_law=law,
-                       contact=cont)
+                       contact=cont, protector=pads)
     # The lightest floor has the fastest mode (its rate and frequency grow with
     # stiffness and fall with thickness); the softest takes longest.
     lightest = at_floor(stiffness_bounds[1], thickness_bounds[0])[0]
     softest = at_floor(stiffness_bounds[0], thickness_bounds[1])[0]
     try:
-        plan = runner.plan(inputs, cfg, derivative="forward",
-                          cover=((lightest, None), (softest, None)))
+        plan = runner.plan(inputs, cfg, protector=pads, derivative="forward",
+                          cover=((lightest, pads), (softest, pads)))
     except runner.BudgetError as err:
         raise runner.BudgetError(
             f"the bounds reach floors the run budget does not cover, the lightest (stiffness "
@@ -199,7 +206,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         k, t = jnp.exp(z[0]), jnp.exp(z[1])
         sub = s._replace(floor_stiffness_N_per_m=jnp.full_like(s.mass_kg, k),
                          floor_thickness_m=jnp.full_like(s.mass_kg, t))
-        res = runner.run(plan, resolve(sub, params))
+        res = runner.run(plan, resolve(sub, params), pads)
         p = res.peak_force_N
         peak = jnp.mean(p) if objective == "mean" else jnp.quantile(p, quantile)
         return peak, res.max_floor_deflection_m / t
@@ -270,14 +277,15 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
         ("min thickness", z[1] <= lo[1] + edge), ("max thickness", z[1] >= hi[1] - edge)) if hit]
     rigid_in, *_ = api.prepare(frame.assign(floor="rigid"), parameter_set=parameter_set)
     rigid_p = runner.simulate_batch(rigid_in, cfg._replace(n_steps=runner.config(
-        rigid_in, spring=options.SPRING_FOR_GRADIENTS).n_steps), progress=False).peak_force_N
+        rigid_in, spring=options.SPRING_FOR_GRADIENTS, spring_law=law, contact=cont,
+        protector=pads).n_steps), protector=pads, progress=False).peak_force_N
     rigid = float(np.mean(rigid_p) if objective == "mean" else np.quantile(rigid_p, quantile))
     return {"stiffness_N_per_m": float(jnp.exp(z[0])), "thickness_m": float(jnp.exp(z[1])),
             "time_step_s": float(plan.time_step_s.min()),
             "peak_N": float(peak), "rigid_N": rigid,
             "attenuation_pct": 100 * (1 - float(peak) / rigid),
             "max_deflection_fraction": float(jnp.max(fraction)), "limit": limit,
-            "feasible": feasible, "on_bound": on_bound,
+            "feasible": feasible, "on_bound": on_bound, "protectors": worn,
             "converged": bool(feasible and (moved < 1e-3 or (
                 len(round_peaks) > 1 and abs(round_peaks[-1] - round_peaks[-2])
                 <= 1e-3 * abs(round_peaks[-1])))),

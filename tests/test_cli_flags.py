@@ -66,6 +66,9 @@ def test_an_abbreviated_flag_is_refused_not_guessed(capsys):
     # the budget, before anything is built: 5e6 x 150 optimiser passes
     (("floor-design", "--subjects", "5000000"),
      "the largest cohort at these passes is 66,666"),
+    (("floor-design", "--subjects", "20000", "--protector", "Hipsaver"),
+     "20,000 subjects (20,000 with a protector, each counted 6 times: its pass costs that "
+     "many) x 150 passes (--steps) = 1.8e+07"),
     (("protector-design", "--subjects", "100000", "--grid", "20"),
      "100,000 subjects x 480 passes (--steps plus --grid squared)"),
     (("population", "--devices", "256", "--chunk-size", "1000000"),

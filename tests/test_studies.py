@@ -194,6 +194,30 @@ def test_floor_design_on_thin_floors_runs_at_predict_s_step():
     assert r["peak_N"] == pytest.approx(out.peak_force_N.mean(), rel=1e-3)
 
 
+def test_floor_design_runs_the_cohort_with_its_protectors():
+    # A cohort in which some wear pads: the design's peak, its rigid-floor
+    # reference and its largest deflection are those predict gives the same
+    # cohort, pads on, on the chosen floor (padded peaks: SciPy-checked in
+    # test_protector.py). The two run at different steps (the design at the
+    # lightest floor's in its bounds), each within 3e-6 of the exact
+    # solution: 1e-5 covers both (measured 9e-8); the pads change the rigid
+    # peak by over 10 %, so a lost pad fails.
+    c = population.cohort(6, seed=1).assign(protector=["Safehip Soft", "Hipsaver", "none"] * 2)
+    r = population.floor_design(c, steps=4, progress=False)
+    assert r["protectors"] == {"Safehip Soft": 2, "Hipsaver": 2, "none": 2}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        at = hipjax.predict(c.assign(floor="custom", floor_stiffness_N_per_m=r["stiffness_N_per_m"],
+                                     floor_thickness_m=r["thickness_m"]), spring="smooth")
+        rigid = hipjax.predict(c.assign(floor="rigid"), spring="smooth")
+        bare = hipjax.predict(c.drop(columns="protector").assign(floor="rigid"), spring="smooth")
+    assert r["peak_N"] == pytest.approx(at.peak_force_N.mean(), rel=1e-5)
+    assert r["rigid_N"] == pytest.approx(rigid.peak_force_N.mean(), rel=1e-5)
+    assert r["max_deflection_fraction"] == pytest.approx(
+        (at.max_floor_deflection_m / r["thickness_m"]).max(), rel=1e-5)
+    assert r["rigid_N"] < 0.9 * bare.peak_force_N.mean()
+
+
 def test_floor_design_refuses_bounds_no_step_resolves():
     # 1 micrometre at 1e9 N/m: a floor mode near 2e7 rad/s, 13 halvings of
     # 5e-5 s, beyond runner.MAX_LEVEL (10).

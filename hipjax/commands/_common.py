@@ -192,16 +192,22 @@ def add_subjects(p, size, what="cohort size of the default cohort (without --inp
 MAX_DESIGN_WORK = 10_000_000
 
 
-def check_design_work(subjects, passes, what):
+def check_design_work(subjects, passes, what, padded=0, padded_cost=1):
     """InputError unless subjects x passes fits MAX_DESIGN_WORK, naming what
-    drives it and the largest cohort that fits."""
-    work = int(subjects) * int(passes)
+    drives it and the largest cohort that fits; `padded` of the subjects
+    count `padded_cost` times each (a pass of theirs costs that many)."""
+    subjects, passes, padded = int(subjects), int(passes), int(padded)
+    weight = subjects + (padded_cost - 1) * padded
+    work = weight * passes
     if work > MAX_DESIGN_WORK:
+        counted = (f" ({padded:,} with a protector, each counted {padded_cost} times: its "
+                   "pass costs that many)" if padded and padded_cost != 1 else "")
+        largest = int(MAX_DESIGN_WORK // (passes * weight / subjects))
         raise InputError(
-            f"{int(subjects):,} subjects x {int(passes):,} passes ({what}) = {work:.3g} "
+            f"{subjects:,} subjects{counted} x {passes:,} passes ({what}) = {work:.3g} "
             f"simulations of a subject, over the budget of {MAX_DESIGN_WORK:.0e} (about two "
             f"hours on a 2-core machine): the largest cohort at these passes is "
-            f"{MAX_DESIGN_WORK // int(passes):,} (--subjects, or the --input CSV's rows), or "
+            f"{largest:,} (--subjects, or the --input CSV's rows), or "
             "take fewer --steps")
 
 

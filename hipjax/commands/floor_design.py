@@ -7,12 +7,25 @@ from hipjax.commands import _common as c
 HELP = "floor stiffness and thickness minimising the peak, deflection limited"
 
 
+# A padded subject's pass costs about six bare ones in floor design (its stack
+# runs at the step of the lightest floor in the bounds: 510 against 3,009
+# subject-passes a second, 2,000 standing falls under Safehip Soft, 20 steps,
+# 2026-12-24); the budget counts it so.
+PADDED_PASS_COST = 6
+
+
 def add(sub, sets):
     d = c.make_parser(sub, "floor-design", HELP,
                       "hipjax floor-design --subjects 64 --output floor.json",
-                      "hipjax floor-design --min-stiffness-N-per-m 50000 --max-thickness-m 0.05")
+                      "hipjax floor-design --min-stiffness-N-per-m 50000 --max-thickness-m 0.05",
+                      "hipjax floor-design --subjects 32 --protector 'Safehip Soft'")
     d.add_argument("--input", help="CSV cohort (predict's columns; its floor columns are "
-                   "replaced); default: the default cohort, standing falls")
+                   "replaced, its protector columns kept); default: the default cohort, "
+                   "standing falls")
+    d.add_argument("--protector", default=None, type=c.protector_name("none"),
+                   help="a protector of data/protector_models.csv worn by the whole cohort "
+                   "(it replaces the --input CSV's protector columns); default: the CSV's "
+                   "own, or none")
     c.add_subjects(d, 64)
     d.add_argument("--min-stiffness-N-per-m", dest="min_stiffness",
                    type=c.number(100.0, 1e9), default=20e3, help="lowest floor stiffness (N/m)")
@@ -52,13 +65,24 @@ def run(args):
     if args.objective != "quantile" and c.given(args, "quantile"):
         raise c.InputError("--quantile: used with --objective quantile only (the objective "
                            f"is the {args.objective})")
+    worn = args.protector not in (None, "none")
     if not args.input:
-        c.check_design_work(args.subjects, args.steps, "--steps")
-    frame = c.cohort_input(args, ("floor",))
+        c.check_design_work(args.subjects, args.steps, "--steps",
+                            padded=args.subjects if worn else 0,
+                            padded_cost=PADDED_PASS_COST)
+    frame = c.cohort_input(args, ("floor",) + (("protector",) if args.protector else ()))
     if frame is not None:
-        c.check_design_work(len(frame), args.steps, "--steps")
+        if args.protector:
+            frame = frame.assign(protector=args.protector)
+        from hipjax import frame as _frame
+
+        padded = int(_frame.to_protectors(frame, source=args.input)[0].present.sum())
+        c.check_design_work(len(frame), args.steps, "--steps", padded=padded,
+                            padded_cost=PADDED_PASS_COST)
     if frame is None:
         frame = population.cohort(args.subjects, seed=args.seed)
+        if worn:
+            frame = frame.assign(protector=args.protector)
     with c.printed_warnings():
         r = population.floor_design(
             frame, stiffness_bounds=(args.min_stiffness, args.max_stiffness),
@@ -79,7 +103,8 @@ def run(args):
               f"rigid floor ({r['attenuation_pct']:.1f} % lower)\n"
               f"largest deflection: {r['max_deflection_fraction']:.3f} of the thickness, limit "
               f"{r['limit']}: {kept}\n"
-              f"on bounds: {', '.join(r['on_bound']) or 'none'}; converged: {r['converged']}")
+              f"on bounds: {', '.join(r['on_bound']) or 'none'}; converged: {r['converged']}\n"
+              f"protectors: {', '.join(f'{k} ({v})' for k, v in r['protectors'].items())}")
     if not r["feasible"]:
         c.warn("no design within the bounds keeps the deflection limit; the result is the "
                "closest found (raise the stiffness or thickness bounds)")
