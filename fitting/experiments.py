@@ -106,6 +106,20 @@ def read(path_or_frame, *, source=None):
                              source=source, row=i + 1, column=column)
         return values
 
+    # No fit simulates a protector (a pad's own fit: python -m fitting.jobs
+    # protectors), so a padded measurement is refused, not run bare.
+    from hipjax import frame as _frame
+
+    pad = text("protector", "none").str.lower().isin(["none"]).to_numpy()
+    for column in ("protector",) + _frame.PAD_COLUMNS:
+        if column not in frame:
+            continue
+        worn = ~pad if column == "protector" else frame[column].notna().to_numpy()
+        if worn.any():
+            raise InputError("hipjax fit simulates hips without a protector; this row has "
+                             f"one ({column} '{frame[column].iloc[int(np.argmax(worn))]}'): "
+                             "drop the row, or the column", source=source,
+                             row=int(np.argmax(worn)) + 1, column=column)
     quantity = text("quantity", "peak_force").str.lower()
     from fitting import observe
 
@@ -193,8 +207,6 @@ def read(path_or_frame, *, source=None):
         doi=text("doi", "").to_numpy(), obtained=text("obtained", "reported").to_numpy())
     # predict's other input columns (tissue overrides, custom floors) pass
     # through to the simulation; a method that cannot use one refuses it.
-    from hipjax import frame as _frame
-
     for column in _frame.INPUT_COLUMNS:
         if column in frame and column not in out and column != "sex":
             out[column] = frame[column].to_numpy()

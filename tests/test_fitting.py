@@ -203,6 +203,27 @@ def test_cli_fit_refuses_bad_cases(tmp_path):
     assert cli.main(["fit", "--cases", str(src), "--fit", "stiffness_exponent_F"]) == 2
 
 
+def test_a_measurement_with_a_protector_is_refused_not_fitted_bare(tmp_path, capsys):
+    # No fit simulates a pad: a padded row (a named protector, or a custom
+    # pad's column) is refused by name for every method, where lsq once ran
+    # it bare. 'none' and empty cells are bare rows and read as such.
+    from fitting import experiments
+    from hipjax import cli
+
+    cases = synthetic_cases(n=3).assign(target_peak_N=[1500.0, 2500.0, 2000.0])
+    for column, cells in (("protector", ["none", "Hipsaver", ""]),
+                          ("protector_thickness_m", [None, 0.01, None])):
+        with pytest.raises(hipjax.InputError, match=f"row 2, column '{column}': hipjax fit "
+                           "simulates hips without a protector"):
+            experiments.read(cases.assign(**{column: cells}))
+    assert len(experiments.read(cases.assign(protector=["none", "", "None"]))) == 3
+    src = tmp_path / "padded.csv"
+    cases.assign(protector="Safehip Soft").to_csv(src, index=False)
+    capsys.readouterr()
+    assert cli.main(["fit", "--input", str(src), "--fit", "damping"]) == 2
+    assert "without a protector" in capsys.readouterr().err
+
+
 def test_problem_takes_names_and_a_fit_warns_where_it_means_little(tmp_path):
     from hipjax import cli
 
