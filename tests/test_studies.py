@@ -218,6 +218,21 @@ def test_floor_design_runs_the_cohort_with_its_protectors():
     assert r["rigid_N"] < 0.9 * bare.peak_force_N.mean()
 
 
+def test_studies_that_set_the_pads_refuse_a_cohort_s_own():
+    # peaks_by_floor (its `protectors`) and protector_design (the designed
+    # pad) put their own pads on every subject: a cohort whose columns give
+    # some subject a pad is refused, not run without it. A cohort whose
+    # protector column says 'none' throughout runs.
+    worn = population.cohort(4, seed=0).assign(protector=["none", "Hipsaver", "none", "none"])
+    with pytest.raises(ValueError, match=r"row 2 wears one"):
+        population.peaks_by_floor(worn, ["rigid"], progress=False)
+    with pytest.raises(ValueError, match=r"protector_design puts the designed pad"):
+        population.protector_design(worn, steps=1, progress=False)
+    summary, _ = population.peaks_by_floor(worn.assign(protector="none"), ["rigid"],
+                                           progress=False)
+    assert summary.n.tolist() == [4]
+
+
 def test_floor_design_refuses_bounds_no_step_resolves():
     # 1 micrometre at 1e9 N/m: a floor mode near 2e7 rad/s, 13 halvings of
     # 5e-5 s, beyond runner.MAX_LEVEL (10).
