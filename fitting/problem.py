@@ -16,7 +16,7 @@ import numpy as np
 import optax
 
 import hipjax
-from hipjax import runner, options, tissue
+from hipjax import frame as _frame, options, runner, tissue
 from hipjax.subjects import Subjects, resolve
 
 from fitting import spec as _spec
@@ -91,6 +91,8 @@ class Problem:
         if loss not in LOSSES:
             raise ValueError(f"loss '{loss}' must be one of {list(LOSSES)}")
         cases = cases.reset_index(drop=True)
+        _frame.refuse_protectors(cases, "a fit simulates hips without a protector",
+                                 source="cases")
         if isinstance(params, str):
             params = hipjax.load_parameter_set(params)
         params, specs = _resolve_specs(params, cases, specs)

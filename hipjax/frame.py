@@ -224,6 +224,18 @@ def to_protectors(frame, *, source="input", default="none"):
     return pads, text
 
 
+def refuse_protectors(frame, why, *, source="input"):
+    """InputError if the frame's protector columns give any row a pad, for
+    a function that does not run them (`why` says so): it would otherwise
+    drop them and run the row bare."""
+    pads, _ = to_protectors(frame, source=source)
+    present = np.asarray(pads.present)
+    if present.any():
+        raise InputError(f"{why}; this row wears a protector by its own columns, which "
+                         "would be ignored: drop them", source=source,
+                         row=int(np.argmax(present)) + 1, column="protector")
+
+
 def to_subjects(frame, params, *, source="input", allowed=()):
     """Validate a frame of subjects; returns (Subjects of numpy arrays, floor
     names, flags).

@@ -46,16 +46,6 @@ def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
     return pd.DataFrame({"sex": sex, "height_m": height, "mass_kg": mass, "fall": fall})
 
 
-def _refuse_worn_protectors(frame, why):
-    """ValueError if the cohort's own protector columns say a subject wears a
-    pad: a function that sets the pads itself would otherwise drop them."""
-    pads, _ = _frame.to_protectors(frame)
-    if np.asarray(pads.present).any():
-        row = int(np.argmax(np.asarray(pads.present))) + 1
-        raise ValueError(f"{why}; the cohort's own protector columns (row {row} wears one) "
-                         "would be ignored: drop them, or give the pads through the argument")
-
-
 def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None,
                    chunk_size=devices.DEFAULT_CHUNK, parameter_set=None,
                    spring=options.SPRING_FOR_RESULTS, spring_law=None, contact=None,
@@ -69,8 +59,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     dict (floor, protector) -> peaks array, or floor -> peaks without
     protectors).
     """
-    _refuse_worn_protectors(frame, "peaks_by_floor runs the cohort under its `protectors` "
-                                   "argument")
+    _frame.refuse_protectors(frame, "peaks_by_floor runs the cohort under its `protectors` "
+                                    "argument; give the pads there")
     floors = floors or list(data.load_floors().floor)
     protectors = list(protectors or ["none"])
     # a protector is a catalogue name, or (label, {field: value}) for a custom pad
@@ -371,7 +361,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
                    **fixed)  # the fixed properties checked against their ranges
     plateau_force_N, load_share = fixed["plateau_force_N"], fixed["load_share"]
     mass_kg, densification_strain = fixed["mass_kg"], fixed["densification_strain"]
-    _refuse_worn_protectors(frame, "protector_design puts the designed pad on every subject")
+    _frame.refuse_protectors(frame, "protector_design puts the designed pad on every subject")
     inputs, _, _, _, params = api.prepare(frame.assign(floor=floor), parameter_set=parameter_set)
     law, cont = api.laws(params, spring_law, contact)
     inputs = runner.ModelInputs(*(np.asarray(x) for x in inputs))

@@ -217,6 +217,9 @@ def test_a_measurement_with_a_protector_is_refused_not_fitted_bare(tmp_path, cap
                            "simulates hips without a protector"):
             experiments.read(cases.assign(**{column: cells}))
     assert len(experiments.read(cases.assign(protector=["none", "", "None"]))) == 3
+    with pytest.raises(hipjax.InputError, match="cases, row 3, column 'protector': a fit "
+                       "simulates hips without a protector"):
+        Problem(cases.assign(protector=["none", None, "Hipsaver"]), "lau2022", ["damping"])
     src = tmp_path / "padded.csv"
     cases.assign(protector="Safehip Soft").to_csv(src, index=False)
     capsys.readouterr()

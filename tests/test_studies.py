@@ -224,7 +224,7 @@ def test_studies_that_set_the_pads_refuse_a_cohort_s_own():
     # some subject a pad is refused, not run without it. A cohort whose
     # protector column says 'none' throughout runs.
     worn = population.cohort(4, seed=0).assign(protector=["none", "Hipsaver", "none", "none"])
-    with pytest.raises(ValueError, match=r"row 2 wears one"):
+    with pytest.raises(ValueError, match=r"row 2, column 'protector': peaks_by_floor runs"):
         population.peaks_by_floor(worn, ["rigid"], progress=False)
     with pytest.raises(ValueError, match=r"protector_design puts the designed pad"):
         population.protector_design(worn, steps=1, progress=False)
