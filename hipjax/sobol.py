@@ -75,6 +75,8 @@ def indices(f, distributions, n, *, seed=0, bootstrap=200):
     """Sobol indices of f over the given input distributions.
 
     f maps an (m, d) array of inputs to (m,) outputs in one call (batched).
+    It is called once per sample matrix (A, B, then each A_B^i: d + 2 calls
+    of n rows), so that the memory a call takes does not grow with d.
     Returns a DataFrame: input, S1, S1_low, S1_high, ST, ST_low, ST_high
     (95 % bootstrap percentile intervals).
     """
@@ -83,10 +85,9 @@ def indices(f, distributions, n, *, seed=0, bootstrap=200):
     d = len(names)
     a = sample(distributions, n, rng)
     b = sample(distributions, n, rng)
-    blocks = [a, b] + [np.where(np.arange(d) == i, b, a) for i in range(d)]
-    y = np.asarray(f(np.vstack(blocks)), float)
-    fa, fb = y[:n], y[n:2 * n]
-    fab = y[2 * n:].reshape(d, n)
+    fa, fb = (np.asarray(f(x), float) for x in (a, b))
+    fab = np.stack([np.asarray(f(np.where(np.arange(d) == i, b, a)), float) for i in range(d)])
+    y = np.concatenate([fa, fb, fab.ravel()])
     if not np.all(np.isfinite(y)):
         raise ValueError("some model evaluations are not finite")
     if np.ptp(np.concatenate([fa, fb])) == 0:

@@ -37,6 +37,21 @@ def test_sobol_ishigami_against_published_indices():
     assert np.all(est.ST_high - est.ST_low < 0.06)
 
 
+def test_sobol_evaluates_one_sample_matrix_at_a_time():
+    # f sees A, B and each A_B^i apart (d + 2 calls of n rows), so that a
+    # call's memory does not grow with the number of inputs (1,000,000 base
+    # samples of 5 inputs: one 7,000,000-row predict before).
+    shapes = []
+
+    def f(x):
+        shapes.append(x.shape)
+        return sobol.ishigami(x)
+
+    dist = {f"x{i}": ("uniform", -np.pi, np.pi) for i in (1, 2, 3)}
+    sobol.indices(f, dist, 64, seed=0, bootstrap=5)
+    assert shapes == [(64, 3)] * 5
+
+
 def test_sobol_samples_wear_the_protector_they_are_given():
     # The indices equal those of the same samples (same seed) run through
     # hipjax.predict with the pad in every row (padded peaks: SciPy-checked in
