@@ -109,18 +109,15 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
         value = np.asarray(getattr(base, name), float)
         tangent = _zero_tangent(base)._replace(**{name: jnp.ones_like(getattr(base, name))})
         d = np.asarray(jvp(base, params, tangent, zero_p, zero_q))
-        floor_q = name.startswith("floor_")
-        for i in range(len(peaks)):
-            if floor_q and rigid[i]:
-                continue
-            rows.append(_row(i, name, value[i], d[i], peaks[i],
-                             "model" if name in ("height_m", "mass_kg") else "direct"))
+        keep = ~rigid if name.startswith("floor_") else np.ones(len(peaks), bool)
+        rows.append(_block(np.flatnonzero(keep), name, value, d, peaks,
+                           "model" if name in ("height_m", "mass_kg") else "direct"))
     for name in CONSTANTS + law_constants(law):
         value = float(np.asarray(getattr(params, name)))
         tp = zero_p.replace(**{name: jnp.ones_like(getattr(params, name))})
         d = np.asarray(jvp(given, params, _zero_tangent(given), tp, zero_q))
-        for i in range(len(peaks)):
-            rows.append(_row(i, name, value, d[i], peaks[i], "model constant"))
+        rows.append(_block(np.arange(len(peaks)), name, np.full(len(peaks), value), d, peaks,
+                           "model constant"))
     if pads is not None:
         present = np.asarray(pads.present, bool)
         no_plateau = np.asarray(pads.plateau_force_N, float) >= NO_PLATEAU_N
@@ -128,9 +125,9 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
             value = np.asarray(getattr(pads, field), float)
             tq = zero_q._replace(**{field: jnp.ones_like(getattr(q0, field))})
             d = np.asarray(jvp(given, params, _zero_tangent(given), zero_p, tq))
-            for i in np.flatnonzero(present & ~(no_plateau & (field == "plateau_force_N"))):
-                rows.append(_row(i, name, value[i], d[i], peaks[i], "direct"))
-    return pd.DataFrame(rows)
+            keep = present & ~(no_plateau & (field == "plateau_force_N"))
+            rows.append(_block(np.flatnonzero(keep), name, value, d, peaks, "direct"))
+    return pd.concat(rows, ignore_index=True)
 
 
 def _zero_tangent(tree):
@@ -139,6 +136,12 @@ def _zero_tangent(tree):
                         else np.zeros(b.shape, jax.dtypes.float0), tree)
 
 
-def _row(i, name, value, d, peak, through):
-    return {"row": i + 1, "quantity": name, "value": value, "d_peak": d,
-            "elasticity": d * value / peak if peak else np.nan, "through": through}
+def _block(index, name, value, d, peak, through):
+    """The table's rows of one quantity: the subjects at `index` (0-based;
+    `row` counts from 1), value, d_peak and the elasticity d value / peak
+    (NaN where the peak is 0)."""
+    value, d, peak = (np.asarray(x, float)[index] for x in (value, d, peak))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        elasticity = np.where(peak != 0, d * value / np.where(peak != 0, peak, 1.0), np.nan)
+    return pd.DataFrame({"row": index + 1, "quantity": name, "value": value, "d_peak": d,
+                         "elasticity": elasticity, "through": through})
