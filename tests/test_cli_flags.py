@@ -78,6 +78,15 @@ def test_a_bad_flag_is_named_as_written(capsys, argv, words):
     assert words in refused(capsys, *argv)
 
 
+def test_predict_has_a_flag_for_every_custom_pad_column():
+    # A pad column added to hipjax.frame without a predict flag would leave
+    # one-subject runs unable to set it.
+    from hipjax import frame
+    from hipjax.commands import predict
+
+    assert set(predict._PAD_TEXT) == set(frame.PAD_COLUMNS)
+
+
 def test_names_are_read_in_any_case():
     assert _common.floor_name("all")("SOFT") == "soft"
     assert _common.protector_name("none")("safehip SOFT") == "Safehip Soft"
