@@ -30,7 +30,12 @@ BMI_CLIP = (15.0, 50.0)
 
 
 def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
-    """A DataFrame of n subjects (sex, height_m, mass_kg, fall)."""
+    """A DataFrame of n subjects (sex, height_m, mass_kg, fall); n a whole
+    number >= 0, male_fraction in [0, 1]."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise ValueError(f"n {n!r} must be a whole number >= 0 (the cohort's size)")
+    if not 0 <= male_fraction <= 1:
+        raise ValueError(f"male_fraction {male_fraction!r} must be in [0, 1]")
     spec = spec or DEFAULT_COHORT
     rng = np.random.default_rng(seed)
     sex = np.where(rng.uniform(size=n) < male_fraction, "M", "F")

@@ -86,9 +86,15 @@ def none(n) -> ProtectorInputs:
 
 def make(present, **fields) -> ProtectorInputs:
     """ProtectorInputs from arrays (or scalars, broadcast to `present`),
-    checked against RANGES where present; placeholders where absent."""
+    checked against RANGES where present; placeholders where absent. A
+    present pad needs its thickness_m and stiffness_N_per_m (the other
+    fields default to ABSENT's values: give CUSTOM_DEFAULTS for a custom
+    pad's); a field name not in RANGES is refused."""
     present = np.asarray(present, bool).reshape(-1)
     n = present.size
+    unknown = sorted(set(fields) - set(RANGES))
+    if unknown:
+        raise ValueError(f"unknown protector field(s) {unknown}; the fields are {list(RANGES)}")
     values = {}
     for name, (lo, hi, open_lo) in RANGES.items():
         x = np.broadcast_to(np.asarray(fields.get(name, ABSENT[name]), float), (n,)).copy()
@@ -99,6 +105,10 @@ def make(present, **fields) -> ProtectorInputs:
             raise ValueError(f"protector {name} {float(x[i])!r} (row {i + 1}) is outside the valid "
                              f"range {bracket}{lo:g}, {hi:g}]")
         values[name] = np.where(present, x, ABSENT[name])
+    missing = [k for k in ("thickness_m", "stiffness_N_per_m") if k not in fields]
+    if present.any() and missing:
+        raise ValueError(f"a protector needs its {' and '.join(missing)} (row "
+                         f"{int(np.argmax(present)) + 1} has a pad)")
     return ProtectorInputs(present=present, **values)
 
 

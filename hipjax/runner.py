@@ -122,6 +122,9 @@ def config(inputs, *, dt=None, t_end=None, scheme=options.SCHEME, newton_iterati
     dt = DEFAULT_DT_S if dt is None else float(dt)
     if not 0 < dt <= 1e-2:
         raise ValueError(f"dt {dt!r} s is outside the valid range (0, 0.01]")
+    if t_end is not None and not float(t_end) > 0:
+        raise ValueError(f"t_end {t_end!r} s must be > 0 (the simulated time; None: each "
+                         "batch's own bound)")
     t_end = end_time_s(inputs, protector, spring_law) if t_end is None else float(t_end)
     return StepConfig(
         dt=dt, n_steps=_n_steps(t_end, dt), scheme=scheme,

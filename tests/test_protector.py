@@ -289,6 +289,12 @@ def test_bad_pad_input_names_the_field_and_range():
         protector.make([True], load_share=1.0)
     # Absent rows are not checked: their fields are placeholders.
     protector.make([False], thickness_m=-1.0)
+    # A present pad without its stiffness would take the placeholder's; a
+    # misspelt field would be dropped. Both refused.
+    with pytest.raises(ValueError, match=r"needs its stiffness_N_per_m \(row 2 has a pad\)"):
+        protector.make([False, True], thickness_m=0.01)
+    with pytest.raises(ValueError, match=r"unknown protector field\(s\) \['stiffness'\]"):
+        protector.make([True], thickness_m=0.01, stiffness=3e5)
 
 
 def test_protected_gradients_match_finite_differences():

@@ -248,6 +248,19 @@ def test_studies_that_set_the_pads_refuse_a_cohort_s_own():
     assert summary.n.tolist() == [4]
 
 
+def test_a_cohort_and_an_end_time_out_of_range_are_refused():
+    for n in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="must be a whole number >= 0"):
+            population.cohort(n)
+    with pytest.raises(ValueError, match=r"male_fraction 2 must be in \[0, 1\]"):
+        population.cohort(10, male_fraction=2)
+    assert len(population.cohort(np.int64(3))) == 3
+    one = {"sex": "F", "height_m": 1.6, "mass_kg": 60.0}
+    for t_end in (-1.0, 0.0, float("nan")):
+        with pytest.raises(ValueError, match="t_end .* s must be > 0"):
+            hipjax.predict(one, t_end=t_end)
+
+
 def test_floor_design_refuses_bounds_no_step_resolves():
     # 1 micrometre at 1e9 N/m: a floor mode near 2e7 rad/s, 13 halvings of
     # 5e-5 s, beyond runner.MAX_LEVEL (10).
