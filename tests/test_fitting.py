@@ -216,7 +216,8 @@ def test_a_measurement_with_a_protector_is_refused_not_fitted_bare(tmp_path, cap
         with pytest.raises(hipjax.InputError, match=f"row 2, column '{column}': hipjax fit "
                            "simulates hips without a protector"):
             experiments.read(cases.assign(**{column: cells}))
-    assert len(experiments.read(cases.assign(protector=["none", "", "None"]))) == 3
+    with pytest.warns(UserWarning, match="no provenance columns"):
+        assert len(experiments.read(cases.assign(protector=["none", "", "None"]))) == 3
     with pytest.raises(hipjax.InputError, match="cases, row 3, column 'protector': a fit "
                        "simulates hips without a protector"):
         Problem(cases.assign(protector=["none", None, "Hipsaver"]), "lau2022", ["damping"])
