@@ -62,6 +62,30 @@ def test_a_custom_protector_from_the_flags_is_the_one_its_columns_give(capsys):
         r["quantity"] for r in json.loads(out)}
 
 
+def test_sobol_runs_every_sample_on_the_custom_floor_its_flags_give(capsys):
+    # The fixed floor flags reach every sample: the command's indices equal
+    # those of sobol.peak_force_indices with the same floor columns (and the
+    # same seed), and the floor changes them.
+    from hipjax import sobol
+
+    dist = {"velocity_m_s": ("uniform", 2.0, 4.0), "mass_kg": ("uniform", 50.0, 90.0)}
+    vary = ["--vary", "velocity_m_s=uniform:2,4", "--vary", "mass_kg=uniform:50,90"]
+    code, out, err = call(capsys, "sobol", *vary, "--floor", "custom",
+                          "--floor-stiffness-N-per-m", "6e4", "--floor-thickness-m", "0.05",
+                          "--floor-damping-ratio", "0.3", "--base-samples", "32", "--json")
+    assert code == 0, err
+    got = pd.DataFrame(json.loads(out))
+    base = {"sex": "F", "height_m": 1.65, "fall": "jackknife", "protector": "none"}
+    ref = sobol.peak_force_indices({**base, "floor": "custom", "floor_stiffness_N_per_m": 6e4,
+                                    "floor_thickness_m": 0.05, "floor_damping_ratio": 0.3},
+                                   dist, 32)
+    rigid = sobol.peak_force_indices({**base, "floor": "rigid"}, dist, 32)
+    # --json writes 10 decimals (pandas' to_json): 5e-11 of rounding.
+    np.testing.assert_allclose(got.ST, ref.ST, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(got.S1, ref.S1, rtol=0, atol=1e-10)
+    assert np.abs(got.ST - rigid.ST).max() > 1e-3
+
+
 def test_predict_one_subject_json():
     r = run("predict", "--sex", "F", "--height-m", "1.70", "--mass-kg", "59.6", "--fall",
             "pointmass", "--drop-height-m", "0.05", "--floor", "soft", "--json")

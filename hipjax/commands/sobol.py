@@ -34,6 +34,16 @@ def add(sub, sets):
                    help="drop height of a pointmass fall (m), unless varied")
     g.add_argument("--floor", default="rigid", type=c.floor_name("custom"),
                    help="floor name, for every sample")
+    from hipjax.frame import RANGES
+
+    for column, text in (("floor_stiffness_N_per_m", "a custom floor's stiffness (N/m)"),
+                         ("floor_thickness_m", "a custom floor's thickness (m)"),
+                         ("floor_damping_ratio", "a compliant floor's damping ratio (0.1 if "
+                                                 "not given)")):
+        lo, hi, open_lo = RANGES[column]
+        g.add_argument(c.flag(column), dest=column, default=None,
+                       type=c.number(lo, hi, lo_open=open_lo),
+                       help=f"{text}, for every sample, unless varied")
     g.add_argument("--protector", default="none", type=c.protector_name("none"),
                    help="a protector of data/protector_models.csv worn in every sample")
     c.add_pad_flags(g, "a custom pad worn in every sample (its properties fixed, unless "
@@ -67,11 +77,8 @@ def run(args):
     dist = dict(_distribution(t) for t in args.vary)
     if len(dist) < len(args.vary):
         raise InputError("--vary names an input twice")
-    missing = [k for k in ("floor_stiffness_N_per_m", "floor_thickness_m") if k not in dist]
-    if args.floor == "custom" and missing:
-        raise InputError(f"--floor custom: vary its {' and '.join(missing)} too (--vary "
-                         f"{missing[0]}=uniform:A,B), or name a catalogue floor")
     base = {"sex": args.sex, "floor": args.floor, "fall": args.fall}
+    base.update(_floor(args, dist))
     for column, value in (("height_m", args.height_m), ("mass_kg", args.mass_kg)):
         if column not in dist:
             base[column] = value
@@ -97,6 +104,33 @@ def run(args):
         c.save_plot(plots.sobol_bars(table, title=f"Sobol indices of the peak force "
                                      f"({setting})"), args.plot)
     return 0
+
+
+def _floor(args, dist):
+    """The floor columns every sample has beside its name: a custom floor's
+    stiffness and thickness (fixed by flag, or varied), any compliant
+    floor's damping ratio."""
+    fixed = {k: getattr(args, k) for k in FLOOR_COLUMNS if getattr(args, k) is not None}
+    twice = sorted(set(fixed) & set(dist))
+    if twice:
+        raise InputError(f"{c.flag(twice[0])} and --vary {twice[0]}: give the floor's property "
+                         "one way")
+    own = [k for k in ("floor_stiffness_N_per_m", "floor_thickness_m")
+           if k in fixed or k in dist]
+    if args.floor != "custom" and own:
+        raise InputError(f"--floor {args.floor} is a catalogue floor: its stiffness and "
+                         f"thickness are the catalogue's; give --floor custom to set "
+                         f"{' and '.join(own)}")
+    if args.floor == "rigid" and ("floor_damping_ratio" in fixed or "floor_damping_ratio" in dist):
+        raise InputError("--floor rigid has no damping ratio: name a compliant floor")
+    missing = [k for k in ("floor_stiffness_N_per_m", "floor_thickness_m") if k not in own]
+    if args.floor == "custom" and missing:
+        raise InputError(f"--floor custom needs {' and '.join(map(c.flag, missing))} (or "
+                         f"--vary {missing[0]}=uniform:A,B)")
+    return fixed
+
+
+FLOOR_COLUMNS = ("floor_stiffness_N_per_m", "floor_thickness_m", "floor_damping_ratio")
 
 
 def _drop_height(args, dist):
