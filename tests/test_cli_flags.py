@@ -73,9 +73,6 @@ def test_an_abbreviated_flag_is_refused_not_guessed(capsys):
     # the budget, before anything is built: 5e6 x 150 optimiser passes
     (("floor-design", "--subjects", "5000000"),
      "the largest cohort at these passes is 66,666"),
-    (("floor-design", "--subjects", "20000", "--protector", "Hipsaver"),
-     "20,000 subjects (20,000 with a protector, each counted 6 times: its pass costs that "
-     "many) x 150 passes (--steps) = 1.8e+07"),
     (("protector-design", "--subjects", "100000", "--grid", "20"),
      "100,000 subjects x 480 passes (--steps plus --grid squared)"),
     (("population", "--devices", "256", "--chunk-size", "1000000"),
@@ -92,6 +89,28 @@ def test_predict_has_a_flag_for_every_custom_pad_column():
     from hipjax.commands import predict
 
     assert set(predict._PAD_TEXT) == set(frame.PAD_COLUMNS)
+
+
+def test_floor_design_counts_a_padded_subject_six_times_in_its_budget(capsys, monkeypatch):
+    # 20,000 bare subjects x 150 steps fit the budget (1e7); padded, each
+    # counts six times (1.8e7) and the command is refused before any work.
+    # The design itself is replaced, so that a budget that let the padded
+    # cohort through fails here at once instead of running it.
+    from hipjax import population
+
+    ran = []
+
+    def design(frame, **kwargs):
+        ran.append(len(frame))
+        raise RuntimeError("the design ran")  # cli.main reports it and returns non-zero
+
+    monkeypatch.setattr(population, "floor_design", design)
+    assert ("20,000 subjects (20,000 with a protector, each counted 6 times: its pass costs "
+            "that many) x 150 passes (--steps) = 1.8e+07") in refused(
+        capsys, "floor-design", "--subjects", "20000", "--protector", "Hipsaver")
+    assert ran == []
+    cli.main(["floor-design", "--subjects", "20000"])
+    assert ran == [20000]
 
 
 def test_names_are_read_in_any_case():
