@@ -7,6 +7,7 @@ header), the column and the valid range.
 
 import difflib
 import os
+from collections.abc import Mapping
 import types
 import warnings
 
@@ -63,8 +64,6 @@ def as_frame(subjects):
     """The subjects as a DataFrame: a DataFrame as it is; one subject as a
     dict of scalars or a Series (one row); a dict of equal-length columns; a
     list of dicts (one row each). TypeError for anything else."""
-    from collections.abc import Mapping
-
     if isinstance(subjects, pd.DataFrame):
         return subjects
     if isinstance(subjects, pd.Series):

@@ -4,6 +4,10 @@ from hipjax.commands import _common as c
 from hipjax.errors import InputError
 
 HELP = "first-order and total Sobol indices of the peak force"
+# The floor columns a sample may hold fixed, as flags (column: help).
+FLOOR_FLAGS = {"floor_stiffness_N_per_m": "a custom floor's stiffness (N/m)",
+               "floor_thickness_m": "a custom floor's thickness (m)",
+               "floor_damping_ratio": "a compliant floor's damping ratio (0.1 if not given)"}
 
 
 def add(sub, sets):
@@ -36,10 +40,7 @@ def add(sub, sets):
                    help="floor name, for every sample")
     from hipjax.frame import RANGES
 
-    for column, text in (("floor_stiffness_N_per_m", "a custom floor's stiffness (N/m)"),
-                         ("floor_thickness_m", "a custom floor's thickness (m)"),
-                         ("floor_damping_ratio", "a compliant floor's damping ratio (0.1 if "
-                                                 "not given)")):
+    for column, text in FLOOR_FLAGS.items():
         lo, hi, open_lo = RANGES[column]
         g.add_argument(c.flag(column), dest=column, default=None,
                        type=c.number(lo, hi, lo_open=open_lo),
@@ -110,7 +111,7 @@ def _floor(args, dist):
     """The floor columns every sample has beside its name: a custom floor's
     stiffness and thickness (fixed by flag, or varied), any compliant
     floor's damping ratio."""
-    fixed = {k: getattr(args, k) for k in FLOOR_COLUMNS if getattr(args, k) is not None}
+    fixed = {k: getattr(args, k) for k in FLOOR_FLAGS if getattr(args, k) is not None}
     twice = sorted(set(fixed) & set(dist))
     if twice:
         raise InputError(f"{c.flag(twice[0])} and --vary {twice[0]}: give the floor's property "
@@ -128,9 +129,6 @@ def _floor(args, dist):
         raise InputError(f"--floor custom needs {' and '.join(map(c.flag, missing))} (or "
                          f"--vary {missing[0]}=uniform:A,B)")
     return fixed
-
-
-FLOOR_COLUMNS = ("floor_stiffness_N_per_m", "floor_thickness_m", "floor_damping_ratio")
 
 
 def _drop_height(args, dist):
