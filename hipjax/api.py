@@ -205,6 +205,8 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
                            flags, progress) if uncertainty else None
     out = _frame.to_frame(frame, inputs, subjects, floors, flags, params, res)
     out = _with_risk(out, pad_names, res)
+    if pads is not None:
+        out = _frame.with_pads(out, pads)
     if spring_law == options.SpringLaw.SERIES:
         out.insert(out.columns.get_loc("max_compression_m") + 1, "max_tissue_compression_m",
                    tissue_d)

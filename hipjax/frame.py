@@ -261,16 +261,25 @@ def to_protectors(frame, *, source="input", default="none"):
         if missing.any():
             raise InputError(f"a custom protector needs {column}", source=source,
                              row=int(np.argmax(missing)) + 1, column=column)
-    for column in PAD_COLUMNS:
-        stray = ~custom & num[column][1]
-        if stray.any():
-            i = int(np.argmax(stray))
-            raise InputError(f"{column} is used only by protector=custom, and this row's "
-                             f"protector is '{text[i]}'", source=source, row=i + 1,
-                             column=column)
     # each distinct name resolved once, the rows taking theirs by code
     per_name = protector.from_names(np.where(names == "custom", protector.NONE, names))
     pads = protector.ProtectorInputs(*(np.asarray(x)[codes] for x in per_name))
+    for column in PAD_COLUMNS:
+        field = column.removeprefix("protector_")
+        values, given = num[column]
+        # a catalogue pad's own values are consistent (predict's output read
+        # back, as a catalogue floor's); other values would be unused
+        own = np.asarray(getattr(pads, field), float)
+        if field == "plateau_force_N":
+            own = np.where(own == protector.NO_PLATEAU_N, np.nan, own)
+        stray = ~custom & given & ~(np.asarray(pads.present, bool) & (values == own))
+        if stray.any():
+            i = int(np.argmax(stray))
+            why = ("it has no pad" if text[i] == protector.NONE else
+                   f"a catalogue pad, whose {column} is {own[i]:g}")
+            raise InputError(f"{column} {values[i]:g} is used only by protector=custom, and "
+                             f"this row's protector is '{text[i]}' ({why})", source=source,
+                             row=i + 1, column=column)
     if custom.any():
         fields = {}
         for column in PAD_COLUMNS:
@@ -281,6 +290,28 @@ def to_protectors(frame, *, source="input", default="none"):
             fields[field] = np.where(custom, own, getattr(pads, field))
         pads = protector.make(pads.present | custom, **fields)
     return pads, text
+
+
+def with_pads(out, pads):
+    """out with every protector_* column of the pad that ran: a padded row's
+    values (a catalogue pad's from data/protector_models.csv, a custom pad's
+    defaults where its row left them empty), empty cells where a row has no
+    pad or its pad no plateau, so that the output reads back as input. New
+    columns go after `protector`."""
+    present = np.asarray(pads.present, bool)
+    at = out.columns.get_loc("protector") + 1
+    for column in PAD_COLUMNS:
+        values = np.asarray(getattr(pads, column.removeprefix("protector_")), float)
+        if column == "protector_plateau_force_N":
+            values = np.where(values == protector.NO_PLATEAU_N, np.nan, values)
+        values = np.where(present, values, np.nan)
+        if column in out:
+            at = out.columns.get_loc(column) + 1
+            out[column] = values
+        else:
+            out.insert(at, column, values)
+            at += 1
+    return out
 
 
 # A compliant floor's own columns: a rigid floor has none (prepare refuses them there).

@@ -53,6 +53,13 @@ def test_a_custom_protector_from_the_flags_is_the_one_its_columns_give(capsys):
     assert got["peak_force_N"] < 0.95 * bare.peak_force_N[0]
     code, out, err = call(capsys, "predict", *subject, "--protector", "custom", *flags)
     assert code == 0 and f"pad compression: {ref.max_protector_compression_m * 1e3:.2f} mm" in out
+    # the other commands' spelling, --pad-*, is the same flag
+    pad_flags = [arg.replace("--protector-", "--pad-") for arg in flags]
+    assert pad_flags != flags
+    code, out, err = call(capsys, "predict", *subject, "--protector", "custom", *pad_flags,
+                          "--json")
+    assert code == 0, err
+    assert json.loads(out)[0]["peak_force_N"] == got["peak_force_N"]
     code, out, err = call(capsys, "predict", *subject, *flags)
     assert code == 2 and "used only by protector=custom" in err
     code, out, err = call(capsys, "sensitivity", *subject, "--protector", "custom", *flags,

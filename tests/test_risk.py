@@ -100,5 +100,21 @@ def test_a_custom_protector_from_columns():
         hipjax.predict(lean.drop(columns="protector_stiffness_N_per_m"))
     with pytest.raises(hipjax.InputError, match="used only by protector=custom"):
         hipjax.predict(lean.assign(protector="none"))
+    # The output names the pad that ran: the catalogue's values (these of
+    # data/protector_models.csv's Hipsaver, read from the file), a custom
+    # pad's defaults, empty cells for no plateau; it reads back as input.
+    table = pd.read_csv(hipjax.data.data_dir() / "protector_models.csv")
+    hipsaver = table[table.protector == "Hipsaver"].set_index("parameter").value
+    assert set(hipsaver.index) == {c.removeprefix("protector_") for c in columns}
+    for field, value in hipsaver.items():
+        assert out[f"protector_{field}"][0] == value, field
+        assert out[f"protector_{field}"][1] == columns[f"protector_{field}"], field
+    ran = hipjax.predict(lean)
+    assert ran.protector_mass_kg[0] == 0.08 and ran.protector_load_share[0] == 0.0
+    assert np.isnan(ran.protector_plateau_force_N[0])
+    again = hipjax.predict(pd.concat([out, ran], ignore_index=True))
+    assert list(again.peak_force_N) == list(out.peak_force_N) + list(ran.peak_force_N)
+    with pytest.raises(hipjax.InputError, match="a catalogue pad, whose protector_mass_kg is"):
+        hipjax.predict(out.assign(protector_mass_kg=0.1))
     with pytest.raises(hipjax.InputError, match=r"outside the valid range \[0, 0.95\]"):
         hipjax.predict(lean.assign(protector_load_share=1.2))

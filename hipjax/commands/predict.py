@@ -128,7 +128,11 @@ def add_subject_flags(parser, skip=()):
     """The one-subject flags (all of predict's but `skip`) on another command."""
     for name, kind, text in _subject_flags():
         if name not in skip:
-            parser.add_argument(c.flag(name), dest=name, type=kind, help=text)
+            # a pad's flags also in the spelling of the other commands
+            # (--pad-thickness-m, as rig, population and sobol write them)
+            alias = ((c.flag(name.replace("protector_", "pad_", 1)),)
+                     if name.startswith("protector_") else ())
+            parser.add_argument(c.flag(name), *alias, dest=name, type=kind, help=text)
 
 
 def subject_frame(args, skip=()):
