@@ -84,7 +84,8 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
             up to 0.5 %: docs/numerics.md).
         gradients: add d_peak_d_<name> columns (exact, forward-mode autodiff of
             the discrete model; floor stiffness only on compliant floors, at
-            fixed floor damping ratio).
+            fixed floor damping ratio; where a row has a pad, also of its
+            protector_* values, empty on rows without one).
         parameter_set: a name from data/parameters.csv or a ParameterSet.
         t_end: end time in s (default: from a bound past maximum compression),
             rounded up to whole blocks of hipjax.runner.STEP_BUCKET steps: a
@@ -161,7 +162,8 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     cfg = runner.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
                        spring_law=spring_law, protector=pads, contact=contact,
                        trajectory=trajectory)
-    fields = runner.GRADIENT_FIELDS if gradients else ()
+    fields = (runner.GRADIENT_FIELDS + (runner.PAD_GRADIENT_FIELDS if pads is not None else ())
+              if gradients else ())
     res = runner.simulate_batch(inputs, cfg, protector=pads, progress=progress, t_end=t_end)
     if t_end is None and not bool(np.all(res.peak_reached)):
         # The end-time bound came too soon for some row: run the batch to
@@ -203,7 +205,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
                        "(float64 holds 1e-3)")
     quantiles = _quantiles(parameter_set or params.name, params, inputs, subjects, pads, cfg,
                            flags, progress) if uncertainty else None
-    out = _frame.to_frame(frame, inputs, subjects, floors, flags, params, res)
+    out = _frame.to_frame(frame, inputs, subjects, floors, flags, params, res, pads)
     out = _with_risk(out, pad_names, res)
     if pads is not None:
         out = _frame.with_pads(out, pads)

@@ -636,15 +636,18 @@ def _check_tissue(subjects, bmi, params, source):
 
 
 # The columns d_peak_d_<name> of predict(gradients=True), one per entry of
-# hipjax.runner.GRADIENT_FIELDS, in that order.
+# hipjax.runner.GRADIENT_FIELDS, in that order; with a pad, then one per
+# entry of hipjax.runner.PAD_GRADIENT_FIELDS (the PAD_COLUMNS).
 GRADIENT_COLUMNS = ("effective_mass_kg", "velocity_m_s", "tissue_stiffness_N_per_m",
                     "tissue_damping_N_s_per_m", "tissue_thickness_m",
                     "floor_stiffness_N_per_m")
 
 
-def to_frame(frame, inputs, subjects, floors, flags, params, res):
+def to_frame(frame, inputs, subjects, floors, flags, params, res, pads=None):
     """The output frame of predict: the input columns, the values actually
-    used, the results (and gradients, if res has them) and the warnings."""
+    used, the results (and gradients, if res has them: those of the pad's
+    columns too where `pads` is given, empty where a row has no pad or its
+    pad no plateau) and the warnings."""
     out = frame.drop(columns=output_columns(frame))  # an earlier run's, replaced
     bmi = tissue.bmi(subjects.height_m, subjects.mass_kg)
     # the text inputs as read ('f ' as F, 'POINTMASS' as pointmass), the fall
@@ -690,10 +693,17 @@ def to_frame(frame, inputs, subjects, floors, flags, params, res):
         out["max_protector_compression_m"] = res.max_protector_compression_m.astype(float)
     if res.gradients is not None:
         grads = res.gradients.astype(float)
-        for j, name in enumerate(GRADIENT_COLUMNS):
+        names = GRADIENT_COLUMNS + (PAD_COLUMNS if grads.shape[1] > len(GRADIENT_COLUMNS)
+                                    else ())
+        for j, name in enumerate(names):
             column = grads[:, j]
             if name == "floor_stiffness_N_per_m":
                 column = np.where(rigid, np.nan, column)
+            if name in PAD_COLUMNS:
+                used = np.asarray(pads.present, bool)
+                if name == "protector_plateau_force_N":
+                    used &= np.asarray(pads.plateau_force_N) != protector.NO_PLATEAU_N
+                column = np.where(used, column, np.nan)
             out[f"d_peak_d_{name}"] = column
     out["warnings"] = flags.column(len(out))
     return out

@@ -38,6 +38,10 @@ END_TIME_SAFETY = 1.25
 STEP_BUCKET = 256  # n_steps is rounded up to a multiple of this: fewer recompiles
 GRADIENT_FIELDS = ("effective_mass_kg", "velocity_m_s", "stiffness_N_per_m",
                    "damping_N_s_per_m", "thickness_m", "floor_stiffness_N_per_m")
+# A pad's fields as gradient fields (a row without a pad: derivative 0).
+PAD_PREFIX = "protector_"
+PAD_GRADIENT_FIELDS = tuple(PAD_PREFIX + f for f in _protector.ProtectorInputs._fields
+                            if f != "present")
 
 # The kernel takes dt as an argument (and, where the loop exits early, the
 # step count; else None): one compilation per option set and batch shape
@@ -639,7 +643,7 @@ def run_gradients(plan: Plan, inputs: ModelInputs, fields, protector=None) -> ja
     if plan.derivative == options.Derivative.NONE:
         raise ValueError("plan a gradient run with derivative='forward' or 'reverse'")
     mode = plan.derivative.value
-    theta = jnp.stack([jnp.asarray(getattr(inputs, f)) for f in fields], axis=-1)
+    theta = _theta(fields, inputs, protector)
     if len(plan.groups) == 1:
         return _batched_gradient(theta, inputs, protector, plan.groups[0].cfg, fields, mode)
     parts = [_batched_gradient(theta[g.index], _take(inputs, g.index),
@@ -652,8 +656,24 @@ def run_gradients(plan: Plan, inputs: ModelInputs, fields, protector=None) -> ja
 
 
 def _peak_of(theta, p, pp, cfg, fields, dt, n_steps):
-    p = p._replace(**{name: theta[i] for i, name in enumerate(fields)})
+    p = p._replace(**{name: theta[i] for i, name in enumerate(fields)
+                      if not name.startswith(PAD_PREFIX)})
+    if pp is not None:
+        pp = pp._replace(**{name.removeprefix(PAD_PREFIX): theta[i]
+                            for i, name in enumerate(fields) if name.startswith(PAD_PREFIX)})
     return loop.simulate(p, cfg, pp, dt, n_steps).peak_force_N
+
+
+def _theta(fields, p, pp):
+    """The differentiated values, one column per field: a pad's field from
+    pp (zeros where the rows have no pad: their derivative is 0)."""
+    def value(name):
+        if not name.startswith(PAD_PREFIX):
+            return jnp.asarray(getattr(p, name))
+        if pp is None:
+            return jnp.zeros(jnp.shape(p.velocity_m_s), jnp.result_type(p.velocity_m_s))
+        return jnp.asarray(getattr(pp, name.removeprefix(PAD_PREFIX)), p.velocity_m_s.dtype)
+    return jnp.stack([value(f) for f in fields], axis=-1)
 
 
 _GRADIENT_MODES = {
@@ -909,8 +929,7 @@ def batch_gradients(inputs: ModelInputs, cfg: StepConfig, fields=GRADIENT_FIELDS
 
     def grad(chunk, group):
         p, pp = chunk
-        theta = jnp.stack([getattr(p, f) for f in fields], axis=-1)
-        return _batched_gradient(theta, p, pp, group.cfg, fields, mode)
+        return _batched_gradient(_theta(fields, p, pp), p, pp, group.cfg, fields, mode)
 
     return _run_groups(grad_plan.groups, grad, inputs=inputs, protector=protector,
                        chunk_size=chunk_size, devices=devices, progress=progress)
@@ -948,10 +967,10 @@ def _run_groups(groups, fn, *, inputs, protector=None, chunk_size, devices, prog
 
 def _gradient_fields(fields):
     fields = tuple(fields)
-    unknown = [f for f in fields if f not in ModelInputs._fields or f == "rigid"]
+    known = [f for f in ModelInputs._fields if f != "rigid"] + list(PAD_GRADIENT_FIELDS)
+    unknown = [f for f in fields if f not in known]
     if unknown:
-        raise ValueError(f"cannot differentiate with respect to {unknown}; fields are "
-                         f"{[f for f in ModelInputs._fields if f != 'rigid']}")
+        raise ValueError(f"cannot differentiate with respect to {unknown}; fields are {known}")
     return fields
 
 
@@ -968,8 +987,8 @@ def peak_gradients(inputs: ModelInputs, cfg: StepConfig, fields=GRADIENT_FIELDS,
     if mode not in _GRADIENT_MODES:
         raise ValueError(f"mode '{mode}' must be one of {list(_GRADIENT_MODES)}")
     fields = _gradient_fields(fields)
-    theta = jnp.stack([getattr(inputs, f) for f in fields], axis=-1)
-    return _batched_gradient(theta, inputs, None, gradient_config(cfg, mode), fields, mode)
+    return _batched_gradient(_theta(fields, inputs, None), inputs, None,
+                             gradient_config(cfg, mode), fields, mode)
 
 
 def cast(inputs: ModelInputs, dtype) -> ModelInputs:

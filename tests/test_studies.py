@@ -126,6 +126,11 @@ def test_pad_elasticities_against_finite_differences():
     assert set(pads.row) == {1}
     assert {q for q, _ in sensitivity.PAD_INPUTS} == set(pads.quantity)
     base = hipjax.predict(frame)
+    # predict's own gradients carry the pad's columns too, empty on the bare row
+    grads = hipjax.predict(frame, gradients=True)
+    assert runner.PAD_GRADIENT_FIELDS == hipjax.frame.PAD_COLUMNS
+    for column in runner.PAD_GRADIENT_FIELDS:
+        assert np.isnan(grads[f"d_peak_d_{column}"][1]), column
     one = frame.iloc[[0]].reset_index(drop=True).assign(fall="given")
     for column in ("velocity_m_s", "effective_mass_kg", "tissue_thickness_m",
                    "tissue_stiffness_N_per_m", "tissue_damping_N_s_per_m"):
@@ -143,6 +148,7 @@ def test_pad_elasticities_against_finite_differences():
             fd = (hipjax.predict(up).peak_force_N[0]
                   - hipjax.predict(down).peak_force_N[0]) / (2 * h)
         assert r["d_peak"] == pytest.approx(fd, rel=1e-5), quantity
+        assert grads[f"d_peak_d_{quantity}"][0] == pytest.approx(fd, rel=1e-5), quantity
     # more of the force shunted past the femur lowers the peak on it
     assert pads[pads.quantity == "protector_load_share"].elasticity.iloc[0] < -0.05
 

@@ -107,7 +107,9 @@ def add(sub, sets):
                    "input's order as in the warnings, time_s, force_N, compression_m, "
                    "protector_compression_m, hip_displacement_m, floor_displacement_m); "
                    f"at most {MAX_CURVE_ROWS:,} rows")
-    p.add_argument("--gradients", action="store_true", help="add d_peak_d_* columns")
+    p.add_argument("--gradients", action="store_true",
+                   help="add d_peak_d_* columns (a padded row's also for its pad's "
+                        "protector_* values)")
     p.add_argument("--dt", type=c.number(0.0, 1e-2, lo_open=True),
                    help="largest time step in s (5e-5 if not given)")
     p.add_argument("--scheme", default="monolithic", choices=["monolithic", "partitioned"],
@@ -263,7 +265,8 @@ def _one(r, args, columns):
         print(f"{'tissue damping law':>18s}: {r.contact}")
     print(f"{'damping from':>18s}: {r.damping_class} ({r.parameter_set})")
     if args.gradients:
+        # the derivatives the subject has (none for a rigid floor's stiffness)
         for column in columns:
-            if column.startswith("d_peak_d_"):
+            if column.startswith("d_peak_d_") and not pd.isna(r[column]):
                 print(f"{column:>18s}: {r[column]:.6g}")
     sys.stdout.flush()
