@@ -38,18 +38,38 @@ def prepare(frame, *, parameter_set=None, source="input", allowed=(), carried=Tr
     the warning that names them."""
     params = parameter_set if isinstance(parameter_set, _params.ParameterSet) else \
         _params.load(parameter_set or _params.DEFAULT_SET)
+    _params.check(params)
     subjects, floors, flags = _frame.to_subjects(frame, params, source=source,
                                                  allowed=allowed, carried=carried)
     inputs = resolve(Subjects(*map(np.asarray, subjects)), params)
     return inputs, subjects, floors, flags, params
 
 
+class LawWarning(UserWarning):
+    """A tissue law asked for that the parameter set's constants make
+    another law (the bottoming law with its term off is the nested law)."""
+
+
 def laws(params, spring_law=None, contact=None, subjects=None, source="input"):
     """(spring law, contact) for a run: the ones asked for, else the
     parameter set's own (data/parameter_sets.csv), checked; with `subjects`
     (prepare's), a column the law does not use is refused (the power law has
-    no stages: a third_stage_factor would be unused)."""
+    no stages: a third_stage_factor would be unused). The bottoming law under
+    a set whose densification_factor is 0 is warned (LawWarning): it is then
+    the nested law, to rounding."""
     law = options.parse(options.SpringLaw, spring_law or params.spring_law, "spring_law")
+    if law == options.SpringLaw.BOTTOMING:
+        try:
+            off = float(np.asarray(params.densification_factor)) == 0.0
+        except (TypeError, jax.errors.ConcretizationTypeError):
+            off = False  # traced: a fit moves it
+        if off:
+            warnings.warn(f"spring_law bottoming: parameter set '{params.name}' has "
+                          "densification_factor 0, so the bottoming term is off and the "
+                          "results are the nested law's; give the set a densification_factor "
+                          "(hipjax.params.with_values, or a fit file of hipjax fit), or see "
+                          "docs/calibration.md for why no shipped set has one",
+                          LawWarning, stacklevel=3)
     if subjects is not None and law == options.SpringLaw.POWER:
         given = np.asarray(subjects.has_third_stage_factor, bool)
         if given.any():

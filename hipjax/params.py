@@ -8,6 +8,7 @@ recovered by hipjax (data/damping_recovered.csv) when that file exists.
 
 import dataclasses
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -172,6 +173,23 @@ def _range_of(name):
         if name == prefix or name.startswith(prefix + "_"):
             return bounds
     return None
+
+
+def check(params):
+    """Refuse a ParameterSet (one made in Python, say by with_values) with a
+    named parameter outside its RANGES or not finite, naming it (the check
+    from_fit makes of a fit file's values)."""
+    for name in known_names(params):
+        bounds = _range_of(name)
+        try:
+            value = value_of(params, name)
+        except (TypeError, jax.errors.ConcretizationTypeError):
+            return  # traced values: checked where they were made
+        if not math.isfinite(value) or (bounds is not None
+                                        and not bounds[0] <= value <= bounds[1]):
+            where = "" if bounds is None else f" [{bounds[0]:g}, {bounds[1]:g}]"
+            raise InputError(f"{name} = {value:g} is outside its physical range{where}",
+                             source=f"parameter set '{params.name}'")
 
 
 def from_fit(path):

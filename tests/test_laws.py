@@ -331,3 +331,24 @@ def test_a_peak_a_few_steps_after_contact_is_flagged():
     assert abs(out.peak_force_N[0] / fine.peak_force_N[0] - 1) > 1e-3
     assert "after contact, within 4 time steps" in out.warnings[0]
     assert "after contact" not in out.warnings[1]
+
+
+def test_the_bottoming_law_with_its_term_off_says_so_and_a_set_out_of_range_is_refused():
+    # No shipped set has a bottoming term (densification_factor 0): asking
+    # for the law under one gives the nested law's peaks, and says so.
+    frame = population.cohort(4, seed=5)
+    with pytest.warns(hipjax.api.LawWarning, match="densification_factor 0"):
+        off = hipjax.predict(frame, spring_law="bottoming", progress=False)
+    nested = hipjax.predict(frame, spring_law="nested", progress=False)
+    # to rounding (measured 4e-16: the zero term changes the order of the
+    # sums); 1e-13 leaves room for the platform's
+    np.testing.assert_allclose(off.peak_force_N, nested.peak_force_N, rtol=1e-13)
+    # a set made in Python is checked as a fit file's values are
+    base = hipjax.load_parameter_set("lau2022")
+    for name, value, bounds in (("densification_factor", -1.0, r"\[0, 1000\]"),
+                                ("densification_onset", 1.5, r"\[0.01, 0.99\]"),
+                                ("stage3_factor", float("nan"), "")):
+        bad = hipjax.params.with_values(base, [name], [jnp.asarray(value)])
+        with pytest.raises(hipjax.InputError,
+                           match=rf"{name} = .* is outside its physical range ?{bounds}"):
+            hipjax.predict(frame, parameter_set=bad, spring_law="bottoming", progress=False)
