@@ -18,7 +18,7 @@ import numpy as np
 import optax
 import pandas as pd
 
-from hipjax import api, data, devices, runner, options, protector, risk
+from hipjax import api, data, devices, runner, options, protector, risk, tissue
 from hipjax import frame as _frame
 from hipjax.subjects import Subjects, resolve
 
@@ -99,7 +99,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
             if show:
                 print(f"floor {label}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
             p = res.peak_force_N
-            _warn_flagged(res, f"floor {label}", source)
+            _warn_flagged(res, f"floor {label}", source, past_thickness=_past_thickness(
+                res, inputs, law))
             peaks[name if labels == ["none"] else (name, pad_name)] = p
             q = np.percentile(p, [5, 25, 50, 75, 95])
             ratio = np.asarray(risk.factor_of_risk(p, strength))
@@ -154,10 +155,19 @@ class StudyWarning(UserWarning):
     """Some of a study's subjects have results predict would flag."""
 
 
-def _warn_flagged(res, what, source):
+def _past_thickness(res, inputs, law):
+    """Whether each subject's tissue was compressed past its thickness (as
+    predict flags it: the tissue's own share under the series law)."""
+    tissue_d = np.asarray(tissue.tissue_compression(
+        np.asarray(res.max_compression_m, float), inputs, law), float)
+    return tissue_d > np.asarray(inputs.thickness_m, float) * (1 + 1e-9)
+
+
+def _warn_flagged(res, what, source, past_thickness=None):
     """A warning naming how many of a study's subjects have a peak predict
     would flag (not reached by the end time, a fast mode no step resolves, a
-    pad bottomed out): a summary counts them as computed."""
+    pad bottomed out, and, where `past_thickness` is given, a tissue
+    compressed past its thickness): a summary counts them as computed."""
     parts = []
     reached = np.asarray(res.peak_reached, bool)
     if not reached.all():
@@ -169,6 +179,10 @@ def _warn_flagged(res, what, source):
     if res.protector_bottomed_out is not None and np.any(res.protector_bottomed_out):
         parts.append(f"{int(np.sum(res.protector_bottomed_out))} with the pad bottomed out "
                      "(the model's pad then passes its own thickness)")
+    if past_thickness is not None and np.any(past_thickness):
+        parts.append(f"{int(np.sum(past_thickness))} with the tissue compressed past its own "
+                     "thickness (a state the model allows and a body cannot reach: "
+                     "docs/limits.md)")
     if parts:
         warnings.warn(f"{source}, {what}: of {reached.size} subjects, {'; '.join(parts)}; "
                       "`hipjax predict` on the same rows flags which", StudyWarning,

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 import hipjax
+from hipjax import frame as _frame
 from hipjax import runner, population, sensitivity, sobol
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -252,6 +253,24 @@ def test_studies_say_when_a_subject_s_peak_is_one_predict_would_flag():
     with pytest.warns(population.StudyWarning, match="cohort, the designed pad: of 2"):
         r = population.protector_design(frame, steps=1, source="cohort")
     assert r["peak_reached_fraction"] == 0.5
+
+
+def test_the_population_summary_counts_the_rows_predict_flags_past_the_thickness():
+    # The summary counted peaks of tissue driven through the bone without a
+    # word while predict flagged them row by row: its warning gives predict's
+    # count; under the series law (a wall at the thickness) there is none.
+    cohort = population.cohort(40, seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        flagged = int(hipjax.predict(_frame.on_floor(cohort, "rigid")).warnings.str.contains(
+            "exceeds the tissue thickness").sum())
+    assert 0 < flagged < 40
+    with pytest.warns(population.StudyWarning,
+                      match=rf"of 40 subjects, {flagged} with the tissue compressed past"):
+        population.peaks_by_floor(cohort, floors=["rigid"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", population.StudyWarning)
+        population.peaks_by_floor(cohort, floors=["rigid"], spring_law="series")
 
 
 def test_floor_design_on_thin_floors_runs_at_predict_s_step():
