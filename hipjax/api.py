@@ -371,16 +371,18 @@ def _validity_flags(flags, inputs, subjects, res, tissue_d, law=options.SPRING_L
                     change=None):
     """Per-row warnings where the result is outside what the model can vouch
     for: an unresolved floor mode (accuracy, with `change`, the peak's change
-    when the step is doubled: runner.step_change), and states the model allows
+    when the step is halved: runner.step_change), and states the model allows
     but the body or the floor cannot reach (docs/limits.md). tissue_d: the
     tissue's own compression (under the series law it stops at the thickness,
     up to rounding of 1e-16 relative: not flagged there)."""
     unresolved = ~res.step_resolved
     if unresolved.any():
         rows = (np.flatnonzero(unresolved) + 1).tolist()
-        worst = "" if change is None else (
-            f" (the peak moves by up to {100 * float(np.max(change[unresolved])):.2g} % "
-            "when the step is doubled: its error is likely of that order)")
+        measured = (np.array([], float) if change is None else
+                    np.asarray(change, float)[unresolved & np.isfinite(change)])
+        worst = "" if measured.size == 0 else (
+            f" (the peak moves by up to {100 * float(np.max(measured)):.2g} % "
+            "when the step is halved: its error is likely of that order)")
         warnings.warn(
             f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}: even a time step of "
             f"{res.time_step_s.min():.2g} s does not resolve the fastest mode (a light "
@@ -409,10 +411,14 @@ def _validity_flags(flags, inputs, subjects, res, tissue_d, law=options.SPRING_L
 
     accuracy = ("fast mode not resolved at dt %.2g s: accuracy not guaranteed" +
                 ("" if change is None else
-                 "; the peak moves by %.2g %% when the step is doubled"))
+                 "; the peak moves by %.2g %% when the step is halved"))
+    unmeasured = np.zeros_like(unresolved) if change is None else ~np.isfinite(change)
     checks = [
-        (unresolved, each(accuracy, steps, *(() if change is None else
-                                              (100 * np.asarray(change, float),)))),
+        (unresolved & ~unmeasured, each(accuracy, steps, *(() if change is None else
+                                                           (100 * np.asarray(change, float),)))),
+        (unresolved & unmeasured,
+         each("fast mode not resolved at dt %.2g s: accuracy not guaranteed (half the step, "
+              "which would measure the step's effect, is past the run budget)", steps)),
         (tissue_d > stt * (1 + 1e-9),
          each("compression %.3g mm exceeds the tissue thickness %.3g mm",
               1e3 * tissue_d, 1e3 * stt)),

@@ -791,24 +791,33 @@ def levels_of(time_step_s, dt) -> np.ndarray:
 
 def step_change(inputs: ModelInputs, cfg: StepConfig, res: Results, rows, *, protector=None,
                 t_end=None) -> np.ndarray:
-    """|peak at twice the step / peak - 1| for `rows` (indices) of a batch
+    """|peak at half the step / peak - 1| for `rows` (indices) of a batch
     that simulate_batch ran as `res`: where no step the plan may take
     resolves a light floor's fast mode (step_resolved False), the size of
     the time step's effect on the peak, for the flag that reports it. It
-    estimates the error's order, not a bound."""
+    estimates the error's order, not a bound (for a second-order step that
+    has begun to converge, 3/4 of the error). Half the step, not twice it:
+    at twice the finest step the unresolved mode can move the peak by far
+    more than the error of the run reported (a 1 um, 1e9 N/m floor: 16 %
+    at twice the step, 1e-6 at half, the run 3.6e-6 from one at an eighth).
+    NaN where half the step would exceed the run budget (BudgetError)."""
     rows = np.asarray(rows, int)
     sub = ModelInputs(*(np.asarray(x)[rows] for x in inputs))
     pads = _as_protector(protector, inputs)
     pads = None if pads is None else _protector.ProtectorInputs(
         *(np.asarray(x)[rows] for x in pads))
-    level = np.maximum(levels_of(np.asarray(res.time_step_s)[rows], cfg.dt) - 1, 0)
-    coarse_plan = plan(sub, cfg._replace(trajectory=False), protector=pads, levels=level,
-                       t_end=t_end)
-    coarse = _run_groups(coarse_plan.groups,
-                         lambda chunk, g: kernel(chunk[0], g.cfg, chunk[1]), inputs=sub,
-                         protector=pads, chunk_size=None, devices=None, progress=False)
-    fine = np.asarray(res.peak_force_N, float)[rows]
-    return np.abs(np.asarray(coarse.peak_force_N, float) / fine - 1)
+    # each row's own level, counted from half the base step
+    level = levels_of(np.asarray(res.time_step_s)[rows], cfg.dt)
+    half = cfg._replace(trajectory=False, dt=0.5 * cfg.dt, n_steps=2 * cfg.n_steps)
+    try:
+        finer_plan = plan(sub, half, protector=pads, levels=level, t_end=t_end)
+    except BudgetError:
+        return np.full(rows.size, np.nan)  # past the run budget: not measured
+    finer = _run_groups(finer_plan.groups,
+                        lambda chunk, g: kernel(chunk[0], g.cfg, chunk[1]), inputs=sub,
+                        protector=pads, chunk_size=None, devices=None, progress=False)
+    ran = np.asarray(res.peak_force_N, float)[rows]
+    return np.abs(np.asarray(finer.peak_force_N, float) / ran - 1)
 
 
 def _planned_for_reach(inputs, protector, cfg, t_end, run_plan, progress=None):

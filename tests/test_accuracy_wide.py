@@ -102,9 +102,11 @@ def test_unresolvable_floor_is_flagged():
 
 def test_unresolvable_floor_flag_gives_the_step_s_effect():
     """The flag of an unresolved floor reports how far the peak moves when the
-    step is doubled. Reference: predict at twice the base step, whose finest
-    level is twice the default's (both end at MAX_LEVEL), a separate run
-    through the public path. Tolerance: the flag prints 2 significant digits."""
+    step is halved. Reference: predict at half the base step, whose finest
+    level is half the default's (both end at MAX_LEVEL), a separate run
+    through the public path. Tolerance: the flag prints 2 significant digits.
+    At twice the step the peak moves by 16 %, far more than the run's own
+    error: against a quarter of the base step the peak is within 1e-5."""
     import re
 
     import pandas as pd
@@ -115,12 +117,17 @@ def test_unresolvable_floor_flag_gives_the_step_s_effect():
                           "floor": ["custom"], "floor_stiffness_N_per_m": [1e9],
                           "floor_thickness_m": [1e-6], "floor_density_kg_per_m3": [1.0],
                           "floor_damping_ratio": [1.0]})
-    with pytest.warns(hipjax.api.AccuracyWarning, match="when the step is doubled"):
-        fine = hipjax.predict(frame, progress=False)
+    with pytest.warns(hipjax.api.AccuracyWarning, match="when the step is halved"):
+        out = hipjax.predict(frame, progress=False)
     with pytest.warns(hipjax.api.AccuracyWarning):
-        coarse = hipjax.predict(frame, dt=2 * runner.DEFAULT_DT_S, progress=False)
-    assert fine.time_step_s[0] * 2 == pytest.approx(coarse.time_step_s[0], rel=1e-12)
-    printed = float(re.search(r"the peak moves by ([0-9.e+-]+) %", fine.warnings[0]).group(1))
-    expected = 100 * abs(coarse.peak_force_N[0] / fine.peak_force_N[0] - 1)
-    assert expected > 1  # the case is a real miss, not a rounding
+        finer = hipjax.predict(frame, dt=0.5 * runner.DEFAULT_DT_S, progress=False)
+    with pytest.warns(hipjax.api.AccuracyWarning):
+        finest = hipjax.predict(frame, dt=0.25 * runner.DEFAULT_DT_S, progress=False)
+    assert out.time_step_s[0] == pytest.approx(2 * finer.time_step_s[0], rel=1e-12)
+    printed = float(re.search(r"the peak moves by ([0-9.e+-]+) %", out.warnings[0]).group(1))
+    expected = 100 * abs(finer.peak_force_N[0] / out.peak_force_N[0] - 1)
+    assert expected > 1e-12  # a difference of the runs, not of rounding
     assert printed == pytest.approx(expected, rel=0.05)
+    # the flag's order is the run's error's (measured: 1.1e-6 against 3.3e-6)
+    error = abs(out.peak_force_N[0] / finest.peak_force_N[0] - 1)
+    assert 0.1 * error < expected / 100 < 10 * error
