@@ -69,9 +69,13 @@ def load(parameter_set):
     else:
         path = draws_file(text)
         if not path.exists():
+            from hipjax import params as _params
+
+            with_draws = [name for name in _params.available() if draws_file(name).exists()]
             raise InputError(f"parameter set '{text}' has no posterior draws "
-                             f"({path.name}); uncertainty needs a set with draws, such as "
-                             "'hipjax-bayes'", source="parameter_set")
+                             f"({path.name}); uncertainty (--uncertainty) needs a set with "
+                             f"draws (--parameter-set): {', '.join(with_draws)}, or a fit "
+                             "file of `hipjax fit --method nuts`", source="parameter_set")
         frame = data.read_csv(path, required=DRAW_COLUMNS, numeric=DRAW_COLUMNS)
         table = {k: frame[k].to_numpy(float) for k in DRAW_COLUMNS + OPTIONAL_COLUMNS
                  if k in frame.columns}
