@@ -142,12 +142,22 @@ def risk_by_bmi(out, *, bins=8, title="Fracture probability by BMI"):
 
 def design_map(result, *, title="Protector design: expected fracture probability"):
     """The objective on protector_design's grid, with the grid's best point and
-    the gradient optimum."""
+    the gradient optimum; the grid's points (ticks at their values), and
+    hatched where the pad bottoms out for some subject (a number the design
+    does not offer: its objective is not a pad's)."""
     g = result["grid"]
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     t_mm, k = 1e3 * np.asarray(g["thickness_m"]), 1e-3 * np.asarray(g["stiffness_N_per_m"])
     cs = ax.contourf(k, t_mm, g["objective"], levels=14, cmap="viridis")
     fig.colorbar(cs, ax=ax, label="expected fracture probability")
+    kk, tt = np.meshgrid(k, t_mm)
+    ax.plot(kk.ravel(), tt.ravel(), ".", color="white", ms=3, alpha=0.7, zorder=3)
+    worn = np.asarray(g.get("bottomed_out_fraction", np.zeros_like(g["objective"])), float)
+    if np.any(worn > 0):
+        ax.contourf(k, t_mm, (worn > 0).astype(float), levels=[0.5, 1.5], colors="none",
+                    hatches=["xx"], zorder=2)
+        ax.fill([], [], facecolor="none", hatch="xx", edgecolor="black",
+                label="the pad bottoms out (some subject)")
     best = result["grid_best"]
     # A hollow square larger than the star, so that both show where they coincide.
     ax.plot(1e-3 * best["stiffness_N_per_m"], 1e3 * best["thickness_m"], "s", mfc="none",
@@ -159,15 +169,17 @@ def design_map(result, *, title="Protector design: expected fracture probability
     # A margin around the grid, so that a marker on a bound is drawn whole.
     ax.set_xlim(k.min() / 1.1, k.max() * 1.1)
     ax.set_ylim(t_mm.min() / 1.06, t_mm.max() * 1.06)
-    plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}")
-    for axis in (ax.xaxis, ax.yaxis):
+    # ticks at the grid's own values, the bounds among them
+    plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:.3g}" if v < 1e3 else f"{v:,.0f}")
+    for axis, values in ((ax.xaxis, k), (ax.yaxis, t_mm)):
+        axis.set_major_locator(matplotlib.ticker.FixedLocator(values))
         axis.set_major_formatter(plain)
-        axis.set_minor_formatter(plain if axis is ax.yaxis else
-                                 matplotlib.ticker.NullFormatter())
+        axis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax.set_xlabel("pad initial stiffness (kN/m)")
     ax.set_ylabel("pad thickness (mm)")
     ax.set_title(title)
-    ax.legend(fontsize=8, loc="lower right")
+    # a grey box, so that the white square shows in it
+    ax.legend(fontsize=8, loc="lower right", facecolor="0.75", framealpha=0.9)
     fig.tight_layout()
     return fig
 

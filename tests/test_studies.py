@@ -383,6 +383,16 @@ def test_protector_design_does_not_offer_a_pad_that_bottoms_out():
     assert best["objective"] == pytest.approx(r["grid"]["objective"][usable].min(), rel=1e-12)
     # three steps from the thin corner stay where the pad bottoms out: infeasible
     assert r["bottomed_out_fraction"] > 0 and r["feasible"] is False
+    # the map hatches where the pad bottoms out, and ticks the grid's values
+    from hipjax import plots
+
+    fig = plots.design_map(r)
+    ax = fig.axes[0]
+    assert any(list(getattr(c, "hatches", None) or []) == ["xx"] for c in ax.collections)
+    assert "the pad bottoms out (some subject)" in [t.get_text()
+                                                    for t in ax.get_legend().get_texts()]
+    np.testing.assert_allclose(ax.get_yticks(), 1e3 * r["grid"]["thickness_m"], rtol=1e-12)
+    plots.plt.close(fig)
 
 
 def test_floor_design_gradient_against_central_differences():
