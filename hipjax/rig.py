@@ -84,8 +84,14 @@ def test(pads: _protector.ProtectorInputs, names, rig: Rig | None = None, *, vel
     both = _protector.ProtectorInputs(*(np.concatenate([x, np.zeros_like(x)]) if x.dtype == bool
                                         else np.concatenate([x, x]) for x in pads))
     both = both._replace(present=np.concatenate([pads.present, np.zeros(n, bool)]))
-    cfg = runner.config(p, spring="exact", protector=both, trajectory=trajectory)
-    res = runner.simulate_batch(p, cfg, protector=both, progress=progress)
+    t_end = None
+    if trajectory:
+        from hipjax.api import TRAJECTORY_SPAN
+
+        # the curves through the unloading, as predict's (the peaks the same)
+        t_end = TRAJECTORY_SPAN * runner.end_time_s(p, both)
+    cfg = runner.config(p, spring="exact", protector=both, trajectory=trajectory, t_end=t_end)
+    res = runner.simulate_batch(p, cfg, protector=both, progress=progress, t_end=t_end)
     bare, padded = res.peak_force_N[n:], res.peak_force_N[:n]
     table = pd.DataFrame({
         "protector": list(names), "velocity_m_s": p.velocity_m_s[:n],

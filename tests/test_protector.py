@@ -344,3 +344,18 @@ def test_a_near_rigid_pad_s_first_contact_spike_is_flagged():
     assert out.time_to_peak_s[1] < 1e-3 < out.time_to_peak_s[0]
     flagged = out.warnings.str.contains("first-contact transient")
     assert flagged.tolist() == [False, True, False]
+
+
+def test_the_rig_s_curves_run_through_the_unloading_and_leave_its_table_alone():
+    # rig --plot drew the curves only to just past the peak (51 ms, the
+    # unprotected rig still at 3.7 kN): they now run on until every contact
+    # has ended (force 0), and the table is the one without curves.
+    from hipjax import rig
+
+    names = list(protector.catalogue())
+    pads = protector.from_names(names)
+    table, _ = rig.test(pads, names)
+    with_curves, curves = rig.test(pads, names, trajectory=True)
+    pd.testing.assert_frame_equal(table, with_curves)
+    last = curves.groupby(["protector", "velocity_m_s"]).force_N.last()
+    assert len(last) == len(names) + 1 and (last == 0).all()
