@@ -115,6 +115,13 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
             if pads is not None and res.protector_bottomed_out is not None:
                 row["protector_bottomed_out_fraction"] = float(
                     np.mean(res.protector_bottomed_out))
+            if pads is not None:
+                # the pad that ran (every subject wears the same), as
+                # predict's protector_* columns give it: no plateau empty
+                for field in _frame.PAD_COLUMNS:
+                    value = float(np.asarray(getattr(pads, field.removeprefix("protector_")))[0])
+                    row[field] = (np.nan if field == "protector_plateau_force_N"
+                                  and value == protector.NO_PLATEAU_N else value)
             if threshold_N is not None:
                 row[f"fraction_above_{threshold_N:g}_N"] = float(np.mean(p > threshold_N))
             # the model the row ran (a summary read later says which it was)

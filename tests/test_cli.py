@@ -282,6 +282,10 @@ def test_study_commands(tmp_path, capsys):
     assert sorted(rows.floor) == sorted(["rigid", "firm", "semifirm", "semisoft", "soft"])
     assert set(rows.protector) == {"Hipsaver"}
     assert "protector_bottomed_out_fraction" in rows
+    # and the pad that ran, as data/protector_models.csv gives it
+    table = pd.read_csv(hipjax.data.data_dir() / "protector_models.csv")
+    for field, value in table[table.protector == "Hipsaver"].set_index("parameter").value.items():
+        assert (rows[f"protector_{field}"] == value).all(), field
     # each row says the model it ran
     assert set(zip(rows.parameter_set, rows.spring_law, rows.contact)) == {
         ("lau2022", "nested", "kelvin_voigt")}

@@ -135,7 +135,11 @@ def run(args):
     # (a factor of risk of 1.12 is not 1)
     forces = {col: "{:.0f}".format for col in summary.columns
               if col.endswith("_N") and not col.startswith("fraction")}
-    c.print_table(summary, args, summary.to_string(
+    # the pads' properties are the output file's and --json's, not the screen's
+    from hipjax import frame as _frame
+
+    shown = summary.drop(columns=[col for col in _frame.PAD_COLUMNS if col in summary])
+    c.print_table(summary, args, shown.to_string(
         index=False, formatters=forces, float_format="{:.3f}".format))
     if args.output:
         c.write_csv(summary.assign(**cohort_record(args, fall)), args.output)
