@@ -103,6 +103,12 @@ def test(pads: _protector.ProtectorInputs, names, rig: Rig | None = None, *, vel
         "protector_bottomed_out": res.protector_bottomed_out[:n],
         "peak_reached": res.peak_reached[:n] & res.peak_reached[n:],
     })
+    # the pad each row ran, as predict's protector_* columns give it
+    for field in _protector.ProtectorInputs._fields[1:]:
+        value = np.asarray(getattr(pads, field), float)
+        if field == "plateau_force_N":
+            value = np.where(value == _protector.NO_PLATEAU_N, np.nan, value)
+        table[f"protector_{field}"] = value
     if not trajectory:
         return table, None
     curves, seen = [], set()

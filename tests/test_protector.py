@@ -357,5 +357,9 @@ def test_the_rig_s_curves_run_through_the_unloading_and_leave_its_table_alone():
     table, _ = rig.test(pads, names)
     with_curves, curves = rig.test(pads, names, trajectory=True)
     pd.testing.assert_frame_equal(table, with_curves)
+    # each row names the pad it ran (data/protector_models.csv's values)
+    for name, row in zip(names, table.itertuples()):
+        for field, value in protector.catalogue()[name].items():
+            assert getattr(row, f"protector_{field}") == value, (name, field)
     last = curves.groupby(["protector", "velocity_m_s"]).force_N.last()
     assert len(last) == len(names) + 1 and (last == 0).all()
