@@ -343,7 +343,7 @@ def pad_flags():
 
     text = {"thickness_m": "pad thickness (m)",
             "stiffness_N_per_m": "initial pad stiffness (N/m)",
-            "plateau_force_N": "collapse plateau force (N; none if not given)",
+            "plateau_force_N": "collapse plateau force (N)",
             "densification_strain": "crush depth / thickness",
             "damping_N_s_per_m": "pad damping (N s/m)",
             "mass_kg": "pad mass (kg)",
@@ -352,15 +352,30 @@ def pad_flags():
     return [(f"pad_{name}", name, text[name]) for name in protector.RANGES]
 
 
-def add_pad_flags(p, what="a custom pad", hidden=()):
+def _custom_default(field):
+    """A custom pad's value where its flag is not given, as help text."""
+    from hipjax import protector
+
+    if field not in protector.CUSTOM_DEFAULTS:
+        return ""
+    value = protector.CUSTOM_DEFAULTS[field]
+    return "none if not given" if value == protector.NO_PLATEAU_N else f"{value:g} if not given"
+
+
+def add_pad_flags(p, what="a custom pad", hidden=(), defaults=True):
     """The pad flags; those of `hidden` fields are parsed (so that a command
-    can refuse them with its reason) but left out of --help."""
+    can refuse them with its reason) but left out of --help. defaults: say a
+    custom pad's value where a flag is not given (protector.CUSTOM_DEFAULTS;
+    a command that takes them from elsewhere says so in `what`)."""
     import argparse
 
     from hipjax import protector
 
     for dest, field, text in pad_flags():
         lo, hi, open_lo = protector.RANGES[field]
+        default = _custom_default(field) if defaults else ""
+        if default:
+            text = f"{text[:-1]}; {default})" if text.endswith(")") else f"{text} ({default})"
         p.add_argument(flag(dest), dest=dest, type=number(lo, hi, lo_open=open_lo),
                        help=argparse.SUPPRESS if field in hidden else f"{what}: {text}")
 

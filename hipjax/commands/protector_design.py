@@ -32,7 +32,8 @@ def add(sub, sets):
                    help="the catalogue protector whose other properties (plateau, load share, "
                    "mass, densification strain, damping) the pad keeps")
     # the pad's thickness and stiffness are what the design chooses (refused in run)
-    c.add_pad_flags(e, "instead of --like's", hidden=("thickness_m", "stiffness_N_per_m"))
+    c.add_pad_flags(e, "instead of --like's", hidden=("thickness_m", "stiffness_N_per_m"),
+                    defaults=False)
     e.add_argument("--steps", type=c.number(1, 10_000, integer=True), default=80,
                    help="optimiser steps")
     e.add_argument("--grid", type=c.number(2, 50, integer=True), default=None,
