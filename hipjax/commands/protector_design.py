@@ -89,7 +89,7 @@ def run(args):
         if grid is not None and grid["bottomed_out_fraction"] == 0:
             better = (f"the grid's best cell where no subject bottoms out is "
                       f"{1e3 * grid['thickness_m']:.3g} mm, "
-                      f"{grid['stiffness_N_per_m'] / 1e3:.3g} kN/m "
+                      f"{grid['stiffness_N_per_m'] / 1e3:.4g} kN/m "
                       f"({grid['objective']:.4f}): take that one, or raise the lower bounds")
         else:
             better = ("raise --min-thickness-m or --min-stiffness-N-per-m, or map the box "
@@ -111,14 +111,14 @@ def run(args):
         fixed = ", ".join(f"{k} {v:g}" + (" (given)" if k in given else "")
                           for k, v in r["held_fixed"].items())
         print(f"pad: {1e3 * r['thickness_m']:.3g} mm, initial stiffness "
-              f"{r['stiffness_N_per_m'] / 1e3:.0f} kN/m on the {args.floor} floor (held "
+              f"{r['stiffness_N_per_m'] / 1e3:.4g} kN/m on the {args.floor} floor (held "
               f"fixed, as {r['like']} unless given: {fixed})\n"
               f"expected fracture probability: {r['objective']:.4f} (planned path "
               f"{r['planned_objective']:.4f}) against {r['unprotected']:.4f} without a pad\n"
               f"on bounds: {', '.join(r['on_bound']) or 'none'}; converged: {r['converged']}; "
               f"feasible (no subject bottoms the pad out): {r['feasible']}"
               + (f"\ngrid best: {1e3 * r['grid_best']['thickness_m']:.3g} mm, "
-                 f"{r['grid_best']['stiffness_N_per_m'] / 1e3:.3g} kN/m, "
+                 f"{r['grid_best']['stiffness_N_per_m'] / 1e3:.4g} kN/m, "
                  f"{r['grid_best']['objective']:.4f}" if "grid_best" in r else ""))
     if args.output:
         c.write_json(summary, args.output)
