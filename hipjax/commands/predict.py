@@ -105,8 +105,10 @@ def add(sub, sets):
     p.add_argument("--curves", help="CSV of every row's force-time curve from the same run "
                    "as the table, in long format (columns row, counted from 1 in the "
                    "input's order as in the warnings, time_s, force_N, compression_m, "
-                   "protector_compression_m, hip_displacement_m, floor_displacement_m); "
-                   f"at most {MAX_CURVE_ROWS:,} rows")
+                   "protector_compression_m, hip_displacement_m, floor_displacement_m), "
+                   "sampled at the --dt step (a row that ran finer, every so many of its "
+                   "steps: the table's peak_force_N, refined between steps, can lie "
+                   f"between two samples); at most {MAX_CURVE_ROWS:,} rows")
     p.add_argument("--gradients", action="store_true",
                    help="add d_peak_d_* columns (a padded row's also for its pad's "
                         "protector_* values)")
