@@ -171,7 +171,28 @@ def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200,
         return out.peak_force_N
     table = indices(f, distributions, n, seed=seed, bootstrap=bootstrap)
     _warn_flagged(flagged, n * (len(distributions) + 2))
+    _warn_wide(table, n)
     return table
+
+
+# An index whose 95 % interval is wider than this is reported as noise.
+WIDE_INTERVAL = 0.2
+
+
+def _warn_wide(table, n):
+    """A warning where the base sample is too small for the indices: an
+    interval wider than WIDE_INTERVAL (the estimators can then give S1 above
+    ST, or values outside [0, 1])."""
+    width = np.maximum(table.S1_high - table.S1_low, table.ST_high - table.ST_low)
+    if width.max() <= WIDE_INTERVAL:
+        return
+    from hipjax.population import StudyWarning
+
+    worst = int(np.argmax(width.to_numpy()))
+    warnings.warn(f"sobol: at {n} base samples the 95 % intervals are up to {width.max():.2f} "
+                  f"wide ({table.input.iloc[worst]}): the indices are that uncertain, and may "
+                  "fall outside [0, 1] or give S1 above ST; more base samples narrow them "
+                  "(about as 1 / sqrt(n))", StudyWarning, stacklevel=3)
 
 
 # the kinds of predict's row flags a study names (the text before any number)

@@ -700,3 +700,22 @@ def test_a_protector_design_started_where_the_pad_bottoms_out_finds_one_that_doe
                                         steps=40)
     assert r["feasible"] and r["bottomed_out_fraction"] == 0
     assert r["objective"] < 0.1
+
+
+def test_sobol_says_when_its_base_sample_is_too_small_for_its_indices():
+    # At 16 base samples the indices are noise (S1 above ST, outside [0, 1]);
+    # the 95 % intervals say so, and now a warning does.
+    from hipjax.population import StudyWarning
+
+    base = {"sex": "F", "height_m": 1.62, "mass_kg": 60.0, "floor": "soft"}
+    dist = {"velocity_m_s": ("uniform", 2.5, 4.0), "effective_mass_kg": ("uniform", 20.0, 40.0)}
+    with pytest.warns(StudyWarning, match=r"at 16 base samples the 95 % intervals are up to"):
+        table = sobol.peak_force_indices(base, dist, 16, bootstrap=50)
+    assert (np.maximum(table.S1_high - table.S1_low, table.ST_high - table.ST_low)
+            > sobol.WIDE_INTERVAL).any()
+    # the rule: narrow intervals are not warned
+    narrow = table.assign(S1_low=table.S1 - 0.05, S1_high=table.S1 + 0.05,
+                          ST_low=table.ST - 0.05, ST_high=table.ST + 0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", StudyWarning)
+        sobol._warn_wide(narrow, 16)
