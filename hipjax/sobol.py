@@ -28,7 +28,16 @@ def check(distributions, ranges=None):
     inside it (normal: mean +- 5 sd; lognormal: median exp(+-5 sd))."""
     if not distributions:
         raise ValueError("give at least one input to vary")
-    for name, (kind, a, b) in distributions.items():
+    for name, spec in distributions.items():
+        if isinstance(spec, str) or not hasattr(spec, "__len__") or len(spec) != 3:
+            raise ValueError(f"{name}: a distribution is (kind, a, b), such as "
+                             f"('uniform', 2.5, 4.0), not {spec!r}")
+        kind, a, b = spec
+        try:
+            a, b = float(a), float(b)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: the distribution's numbers must be numbers, not "
+                             f"{spec[1]!r}, {spec[2]!r}") from None
         if kind not in DISTRIBUTIONS:
             raise ValueError(f"{name}: distribution '{kind}' must be one of "
                              f"{list(DISTRIBUTIONS)}")
@@ -54,8 +63,9 @@ def check(distributions, ranges=None):
             with np.errstate(over="ignore"):  # a huge sd of log reaches inf: refused below
                 span = (a * np.exp(-5 * b), a * np.exp(5 * b))
         if (span[0] <= lo if lo_open else span[0] < lo) or span[1] > hi:
-            raise ValueError(f"{name}: {kind}({a:g}, {b:g}) reaches {span[0]:.3g}-{span[1]:.3g}, "
-                             f"outside the input's valid range {'(' if lo_open else '['}{lo:g}, "
+            raise ValueError(f"{name}: {kind}({a:g}, {b:g}) reaches {span[0]:.3g} to "
+                             f"{span[1]:.3g}, outside the input's valid range "
+                             f"{'(' if lo_open else '['}{lo:g}, "
                              f"{hi:g}]")
 
 
@@ -75,6 +85,10 @@ def sample(distributions, n, rng):
     return np.column_stack(cols)
 
 
+# The fewest base samples (the command line's --base-samples minimum).
+MIN_SAMPLES = 16
+
+
 def indices(f, distributions, n, *, seed=0, bootstrap=200):
     """Sobol indices of f over the given input distributions.
 
@@ -84,6 +98,14 @@ def indices(f, distributions, n, *, seed=0, bootstrap=200):
     Returns a DataFrame: input, S1, S1_low, S1_high, ST, ST_low, ST_high
     (95 % bootstrap percentile intervals).
     """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < MIN_SAMPLES:
+        raise ValueError(f"n (base samples) must be a whole number of at least {MIN_SAMPLES}, "
+                         f"not {n!r}")
+    if isinstance(bootstrap, bool) or not isinstance(bootstrap, (int, np.integer)) \
+            or bootstrap < 1:
+        raise ValueError(f"bootstrap must be a whole number of at least 1, not {bootstrap!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a whole number of at least 0, not {seed!r}")
     rng = np.random.default_rng(seed)
     names = list(distributions)
     d = len(names)
@@ -143,6 +165,10 @@ def peak_force_indices(base, distributions, n, *, seed=0, bootstrap=200,
     set's own)."""
     from hipjax import api, frame as _frame
 
+    both = sorted(set(base) & set(distributions))
+    if both:
+        raise ValueError(f"{', '.join(both)}: fixed in base and varied at once (the fixed "
+                         "value would replace every sample); give each input in one of them")
     custom_pad = str(base.get("protector", "none")).lower() == "custom"
     ranges = {k: v for k, v in _frame.RANGES.items()
               if custom_pad or not k.startswith("protector_")}

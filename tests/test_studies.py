@@ -664,9 +664,9 @@ def test_sobol_says_how_many_of_its_evaluations_predict_flags():
             "protector_thickness_m": 0.001}
     dist = {"protector_stiffness_N_per_m": ("uniform", 100.0, 1000.0),
             "mass_kg": ("uniform", 50.0, 90.0)}
-    with pytest.warns(StudyWarning, match=r"predict flags 32 of the 32 evaluations "
-                                          r"\(protector bottomed out \(32\)"):
-        sobol.peak_force_indices(base, dist, 8, bootstrap=10)
+    with pytest.warns(StudyWarning, match=r"predict flags 64 of the 64 evaluations "
+                                          r"\(protector bottomed out \(64\)"):
+        sobol.peak_force_indices(base, dist, 16, bootstrap=10)
 
 
 def test_a_floor_design_a_feasible_move_would_still_improve_is_not_converged():
@@ -719,3 +719,21 @@ def test_sobol_says_when_its_base_sample_is_too_small_for_its_indices():
     with warnings.catch_warnings():
         warnings.simplefilter("error", StudyWarning)
         sobol._warn_wide(narrow, 16)
+
+
+def test_sobol_refuses_an_input_both_fixed_and_varied_and_bad_arguments():
+    # A velocity in base replaced every varied sample: its indices came out 0
+    # and the other input's 1.08, with no word.
+    base = {"sex": "F", "height_m": 1.6, "mass_kg": 62.0, "velocity_m_s": 3.0}
+    dist = {"velocity_m_s": ("uniform", 2.0, 4.0)}
+    with pytest.raises(ValueError, match="velocity_m_s: fixed in base and varied at once"):
+        sobol.peak_force_indices(base, dist, 16)
+    base.pop("velocity_m_s")
+    for kwargs, match in ((dict(n=1), "at least 16"), (dict(n=32.5), "at least 16"),
+                          (dict(n=16, bootstrap=0), "bootstrap must be"),
+                          (dict(n=16, seed=-1), "seed must be")):
+        with pytest.raises(ValueError, match=match):
+            sobol.peak_force_indices(base, dist, **kwargs)
+    for spec in ("uniform:2,4", ("uniform", 2.0), ("uniform", "a", 4.0)):
+        with pytest.raises(ValueError, match="velocity_m_s: "):
+            sobol.peak_force_indices(base, {"velocity_m_s": spec}, 16)
