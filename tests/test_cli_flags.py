@@ -70,7 +70,7 @@ def test_an_abbreviated_flag_is_refused_not_guessed(capsys):
       "--pad-thickness-m", "0.02", "--protector", "hipsaver"),
      "--protector 'Hipsaver' and a custom pad (--pad-* flags or varied protector_* columns)"),
     (("sobol", "--vary", "protector_thickness_m=uniform:0.01,0.3", "--pad-stiffness-N-per-m",
-      "4e5"), "reaches 0.01-0.3, outside the input's valid range (0, 0.1]"),
+      "4e5"), "reaches 0.01 to 0.3, outside the input's valid range (0, 0.1]"),
     # options that would be ignored
     (("floor-design", "--quantile", "0.9"), "--quantile: used with --objective quantile only"),
     (("population", "--subjects", "10", "--drop-height-m", "0.3"),
