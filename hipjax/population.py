@@ -99,8 +99,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
             if show:
                 print(f"floor {label}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
             p = res.peak_force_N
-            _warn_flagged(res, f"floor {label}", source, past_thickness=_past_thickness(
-                res, inputs, law))
+            _warn_flagged(res, f"floor {label}", source,
+                          model=_model_flags(res, inputs, subjects, law))
             peaks[name if labels == ["none"] else (name, pad_name)] = p
             q = np.percentile(p, [5, 25, 50, 75, 95])
             ratio = np.asarray(risk.factor_of_risk(p, strength))
@@ -162,19 +162,31 @@ class StudyWarning(UserWarning):
     """Some of a study's subjects have results predict would flag."""
 
 
-def _past_thickness(res, inputs, law):
-    """Whether each subject's tissue was compressed past its thickness (as
-    predict flags it: the tissue's own share under the series law)."""
+def _model_flags(res, inputs, subjects, law):
+    """{what: whether each subject has it} for the states predict flags that
+    the model allows and a body cannot reach, or that the model's law makes
+    (docs/limits.md): a tissue compressed past its thickness (its own share
+    under the series law), a peak at first contact (the damper's c v), a BMI
+    outside the range of the Table 1 regressions."""
     tissue_d = np.asarray(tissue.tissue_compression(
         np.asarray(res.max_compression_m, float), inputs, law), float)
-    return tissue_d > np.asarray(inputs.thickness_m, float) * (1 + 1e-9)
+    bmi = tissue.bmi(np.asarray(subjects.height_m, float), np.asarray(subjects.mass_kg, float))
+    lo, hi = _frame.BMI_RANGE
+    return {
+        "with the tissue compressed past its own thickness (a state the model allows and a "
+        "body cannot reach)": tissue_d > np.asarray(inputs.thickness_m, float) * (1 + 1e-9),
+        "with the peak at first contact (the damper's c v, an artefact of Kelvin-Voigt "
+        "damping)": (np.asarray(res.time_to_peak_s, float) == 0)
+        & (np.asarray(inputs.damping_N_s_per_m, float) > 0),
+        f"with a BMI outside {lo:g}-{hi:g} (the regressions' range)": (bmi < lo) | (bmi > hi),
+    }
 
 
-def _warn_flagged(res, what, source, past_thickness=None):
+def _warn_flagged(res, what, source, model=None):
     """A warning naming how many of a study's subjects have a peak predict
     would flag (not reached by the end time, a fast mode no step resolves, a
-    pad bottomed out, and, where `past_thickness` is given, a tissue
-    compressed past its thickness): a summary counts them as computed."""
+    pad bottomed out, and the states of `model`: _model_flags): a summary
+    counts them as computed."""
     parts = []
     reached = np.asarray(res.peak_reached, bool)
     if not reached.all():
@@ -186,11 +198,12 @@ def _warn_flagged(res, what, source, past_thickness=None):
     if res.protector_bottomed_out is not None and np.any(res.protector_bottomed_out):
         parts.append(f"{int(np.sum(res.protector_bottomed_out))} with the pad bottomed out "
                      "(the model's pad then passes its own thickness)")
-    if past_thickness is not None and np.any(past_thickness):
-        parts.append(f"{int(np.sum(past_thickness))} with the tissue compressed past its own "
-                     "thickness (a state the model allows and a body cannot reach: "
-                     "docs/limits.md)")
+    for text, mask in (model or {}).items():
+        if np.any(mask):
+            parts.append(f"{int(np.sum(mask))} {text}")
     if parts:
+        if model and any(np.any(m) for m in model.values()):
+            parts[-1] += " (docs/limits.md)"
         warnings.warn(f"{source}, {what}: of {reached.size} subjects, {'; '.join(parts)}; "
                       "`hipjax predict` on the same rows flags which", StudyWarning,
                       stacklevel=3)

@@ -255,22 +255,29 @@ def test_studies_say_when_a_subject_s_peak_is_one_predict_would_flag():
     assert r["peak_reached_fraction"] == 0.5
 
 
-def test_the_population_summary_counts_the_rows_predict_flags_past_the_thickness():
-    # The summary counted peaks of tissue driven through the bone without a
-    # word while predict flagged them row by row: its warning gives predict's
-    # count; under the series law (a wall at the thickness) there is none.
-    cohort = population.cohort(40, seed=1)
+def test_the_population_summary_counts_the_model_s_states_predict_flags():
+    # The summary counted peaks of tissue driven through the bone, damper
+    # spikes at first contact and BMIs outside the regressions' range without
+    # a word while predict flagged them row by row: its warning gives
+    # predict's counts; under the series law with Hunt-Crossley contact (a
+    # wall at the thickness, no force at contact) and a cohort in range there
+    # is none.
+    cohort = population.cohort(400, seed=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        flagged = int(hipjax.predict(_frame.on_floor(cohort, "rigid")).warnings.str.contains(
-            "exceeds the tissue thickness").sum())
-    assert 0 < flagged < 40
+        said = hipjax.predict(_frame.on_floor(cohort, "rigid")).warnings
+    flagged, first, bmi = (int(said.str.contains(text).sum()) for text in (
+        "exceeds the tissue thickness", "peak at first contact", "bmi .* outside"))
+    assert 0 < flagged < 400 and first > 0 and bmi > 0
     with pytest.warns(population.StudyWarning,
-                      match=rf"of 40 subjects, {flagged} with the tissue compressed past"):
+                      match=rf"of 400 subjects, {flagged} with the tissue compressed past.*; "
+                            rf"{first} with the peak at first contact.*; {bmi} with a BMI "):
         population.peaks_by_floor(cohort, floors=["rigid"])
     with warnings.catch_warnings():
         warnings.simplefilter("error", population.StudyWarning)
-        population.peaks_by_floor(cohort, floors=["rigid"], spring_law="series")
+        inside = cohort[~said.str.contains("bmi .* outside").to_numpy()]
+        population.peaks_by_floor(inside, floors=["rigid"], spring_law="series",
+                                  contact="hunt_crossley")
 
 
 def test_floor_design_on_thin_floors_runs_at_predict_s_step():
