@@ -19,6 +19,7 @@ import optax
 import pandas as pd
 
 from hipjax import api, data, devices, runner, options, protector, risk, tissue
+from hipjax import fall as fall_model
 from hipjax import frame as _frame
 from hipjax.subjects import Subjects, resolve
 
@@ -37,6 +38,8 @@ def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
         raise ValueError(f"n {n!r} must be a whole number >= 0 (the cohort's size)")
     if not 0 <= male_fraction <= 1:
         raise ValueError(f"male_fraction {male_fraction!r} must be in [0, 1]")
+    if str(fall).lower() not in fall_model.FALLS:
+        raise ValueError(f"fall {fall!r} must be one of {list(fall_model.FALLS)}")
     spec = spec or DEFAULT_COHORT
     rng = np.random.default_rng(seed)
     sex = np.where(rng.uniform(size=n) < male_fraction, "M", "F")
@@ -69,7 +72,19 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     """
     _frame.refuse_protectors(frame, "peaks_by_floor runs the cohort under its `protectors` "
                                     "argument; give the pads there", source=source)
+    if isinstance(floors, str):
+        floors = [floors]
+    if floors is not None and len(floors) == 0:
+        raise ValueError("floors: give at least one floor, or None for all of "
+                         "data/floors.csv")
+    if threshold_N is not None and not (np.isfinite(threshold_N) and threshold_N > 0):
+        raise ValueError(f"threshold_N {threshold_N!r} must be a force above 0 N")
     floors = floors or list(data.load_floors().floor)
+    if "floor" in frame.columns:
+        warnings.warn(f"{source}: its floor column is replaced: the cohort runs on each of "
+                      f"{list(floors)}", StudyWarning, stacklevel=2)
+    if isinstance(protectors, str):
+        protectors = [protectors]
     protectors = list(protectors or ["none"])
     # a protector is a catalogue name, or (label, {field: value}) for a custom pad
     labels = [p if isinstance(p, str) else p[0] for p in protectors]

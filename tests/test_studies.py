@@ -744,3 +744,18 @@ def test_sobol_refuses_an_input_both_fixed_and_varied_and_bad_arguments():
     for spec in ("uniform:2,4", ("uniform", 2.0), ("uniform", "a", 4.0)):
         with pytest.raises(ValueError, match="velocity_m_s: "):
             sobol.peak_force_indices(base, {"velocity_m_s": spec}, 16)
+
+
+def test_population_arguments_are_checked_before_the_run():
+    cohort = population.cohort(4, seed=1)
+    # one floor's name is that floor (it was read letter by letter: "unknown floor 's'")
+    summary, _ = population.peaks_by_floor(cohort, "soft", progress=False)
+    assert list(summary.floor) == ["soft"]
+    for kwargs, match in ((dict(floors=[]), "at least one floor"),
+                          (dict(floors=["rigid"], threshold_N=-1.0), "threshold_N -1.0 must be")):
+        with pytest.raises(ValueError, match=match):
+            population.peaks_by_floor(cohort, progress=False, **kwargs)
+    with pytest.raises(ValueError, match="fall 'walk' must be one of"):
+        population.cohort(10, fall="walk")
+    with pytest.warns(population.StudyWarning, match="floor column is replaced"):
+        population.peaks_by_floor(cohort.assign(floor="soft"), ["rigid"], progress=False)
