@@ -146,7 +146,7 @@ def design_map(result, *, title="Protector design: expected fracture probability
     hatched where the pad bottoms out for some subject (a number the design
     does not offer: its objective is not a pad's)."""
     g = result["grid"]
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    fig, ax = plt.subplots(figsize=(6.4, 5.0))
     t_mm, k = 1e3 * np.asarray(g["thickness_m"]), 1e-3 * np.asarray(g["stiffness_N_per_m"])
     cs = ax.contourf(k, t_mm, g["objective"], levels=14, cmap="viridis")
     fig.colorbar(cs, ax=ax, label="expected fracture probability")
@@ -178,8 +178,10 @@ def design_map(result, *, title="Protector design: expected fracture probability
     ax.set_xlabel("pad initial stiffness (kN/m)")
     ax.set_ylabel("pad thickness (mm)")
     ax.set_title(title)
-    # a grey box, so that the white square shows in it
-    ax.legend(fontsize=8, loc="lower right", facecolor="0.75", framealpha=0.9)
+    # below the map, so that it hides no cell; a grey box, so that the white
+    # square shows in it
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3,
+              facecolor="0.75", framealpha=0.9)
     fig.tight_layout()
     return fig
 
@@ -243,10 +245,14 @@ def sobol_bars(table, *, title="Sobol indices of the peak force"):
 
 def violins(peaks, *, threshold_N=None, title="Peak hip force by floor"):
     """peaks: dict floor -> array of peak forces (N)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
     names = list(peaks)
+    # wider for many groups, and the labels slanted where they would overlap
+    # ("semisoft, Safehip Classic" beside its neighbours)
+    fig, ax = plt.subplots(figsize=(max(6.4, 0.9 * len(names)), 4.2))
     ax.violinplot([peaks[n] for n in names], showmedians=True)
-    ax.set_xticks(np.arange(1, len(names) + 1), names)
+    long = sum(len(str(n)) for n in names) > 60
+    ax.set_xticks(np.arange(1, len(names) + 1), names, rotation=30 if long else 0,
+                  ha="right" if long else "center")
     if threshold_N is not None:
         ax.axhline(threshold_N, color="tab:red", ls="--", label=f"{threshold_N:g} N")
         ax.legend()
