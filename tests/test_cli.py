@@ -417,6 +417,10 @@ def test_cli_convention_across_subcommands(tmp_path, capsys):
     assert dict(zip(written.input, written.distribution))["mass_kg"] == "uniform:50,90"
     assert set(written.base_samples) == {16} and set(written.parameter_set) == {"lau2022"}
     assert set(written.hipjax_version) == {hipjax.__version__}
+    # and what was held fixed (the defaults here: a woman on the rigid floor)
+    assert written[["fixed_sex", "fixed_floor", "fixed_fall", "fixed_protector"]].iloc[0]\
+        .tolist() == ["F", "rigid", "jackknife", "none"]
+    assert "fixed_height_m" not in written  # varied
     cohort = tmp_path / "cohort.csv"
     # A cohort file that carries floor columns of its own: floor design replaces them.
     population.cohort(8, seed=1).assign(floor="custom", floor_stiffness_N_per_m=1e5,

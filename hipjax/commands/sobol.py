@@ -103,9 +103,11 @@ def run(args):
     if args.output:
         # the file says what was sampled, and how
         kind = {name: f"{k}:{a:g},{b:g}" for name, (k, a, b) in dist.items()}
+        # every fixed input of the samples, under its own column name
+        fixed = {f"fixed_{k}": v for k, v in base.items() if v is not None}
         c.write_csv(table.assign(distribution=table.input.map(kind),
                                  base_samples=args.base_samples, seed=args.seed,
-                                 floor=args.floor, protector=base["protector"],
+                                 **fixed,
                                  parameter_set=args.parameter_set or _params.DEFAULT_SET,
                                  hipjax_version=hipjax.__version__), args.output)
     if args.plot:
