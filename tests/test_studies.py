@@ -680,8 +680,10 @@ def test_a_floor_design_a_feasible_move_would_still_improve_is_not_converged():
     # 60 steps stopped at 3736 kN/m, 56 mm: 0.2 % below the rigid floor, off
     # every bound and off the deflection limit, and it said converged: True
     # (the rounds' shrinking steps moved it little). Run longer, the design
-    # reaches the limit and the thickness bound, about 1 % lower.
-    c = population.cohort(16, seed=0)
+    # reaches the limit and the thickness bound, about 1 % lower. Here on 8 of
+    # those subjects (half the time): 60 steps leave an open gain of 8 %, and
+    # 300 find a peak 1.4 % lower.
+    c = population.cohort(8, seed=0)
     args = dict(max_deflection_fraction=0.05, stiffness_bounds=(20e3, 1e7))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -690,7 +692,7 @@ def test_a_floor_design_a_feasible_move_would_still_improve_is_not_converged():
     assert short["feasible"] and not short["on_bound"]
     assert short["open_gain"] > population.OPEN_GAIN and short["converged"] is False
     assert long["converged"] is True and long["open_gain"] <= population.OPEN_GAIN
-    # the open gain was real: the longer run found a lower peak (by 0.9 %)
+    # the open gain was real: the longer run found a lower peak
     assert long["peak_N"] < short["peak_N"] * (1 - 5e-3)
 
 
