@@ -197,11 +197,13 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     reached = res.peak_reached
     if not reached.all():
         rows = (np.flatnonzero(~reached) + 1).tolist()
-        warnings.warn(f"end time {t_end or cfg.n_steps * cfg.dt:.3g} s came before the peak of "
-                      f"row(s) {rows[:10]}{'...' if len(rows) > 10 else ''}: their peak_force_N "
-                      "is the largest force up to then (hipjax.predict's t_end sets a later "
-                      "end)", PeakNotReachedWarning, stacklevel=2)
-        flags.add_rows(np.flatnonzero(~reached), "peak not reached")
+        warnings.warn(f"by the end time, {t_end or cfg.n_steps * cfg.dt:.3g} s, the run could "
+                      f"not confirm that row(s) {rows[:10]}{'...' if len(rows) > 10 else ''} "
+                      "had passed their peak (the compression still rising, or its maximum "
+                      "below the static load): their peak_force_N is the largest force up to "
+                      "then (hipjax.predict's t_end sets a later end)", PeakNotReachedWarning,
+                      stacklevel=2)
+        flags.add_rows(np.flatnonzero(~reached), "peak not confirmed by the end time")
     if spring_law == options.SpringLaw.STAGE:
         _stage_check(flags, inputs, res)
     change = None

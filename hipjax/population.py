@@ -199,13 +199,13 @@ def _model_flags(res, inputs, subjects, law):
 
 def _warn_flagged(res, what, source, model=None):
     """A warning naming how many of a study's subjects have a peak predict
-    would flag (not reached by the end time, a fast mode no step resolves, a
+    would flag (not confirmed by the end time, a fast mode no step resolves, a
     pad bottomed out, and the states of `model`: _model_flags): a summary
     counts them as computed."""
     parts = []
     reached = np.asarray(res.peak_reached, bool)
     if not reached.all():
-        parts.append(f"{int((~reached).sum())} peak(s) not reached by the end time (the "
+        parts.append(f"{int((~reached).sum())} peak(s) not confirmed by the end time (the "
                      "largest force up to then is counted)")
     if res.step_resolved is not None and not np.all(res.step_resolved):
         parts.append(f"{int((~np.asarray(res.step_resolved, bool)).sum())} with a fast mode no "

@@ -72,7 +72,7 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     `through`: "direct" for a quantity held as given, "model" for height and
     body mass acting through the fall model and the BMI regressions, and
     `warnings`: the row's, as predict gives them (a derivative of a peak
-    that is flagged, say not resolved or not reached, is no better than
+    that is flagged, say not resolved or not confirmed, is no better than
     the peak).
 
     Model constants: the trilinear spring's (CONSTANTS) and the tissue law's

@@ -217,7 +217,7 @@ def test_sensitivity_carries_each_row_s_warnings_as_predict_gives_them(tmp_path,
         warnings.simplefilter("ignore")
         want = hipjax.predict(frame).warnings
         table = sensitivity.local(frame)
-    assert "fast mode not resolved" in want[0] and "peak not reached" in want[1]
+    assert "fast mode not resolved" in want[0] and "peak not confirmed" in want[1]
     assert want[2] == ""
     for row in (1, 2, 3):
         assert set(table[table.row == row].warnings) == {want[row - 1]}
@@ -229,7 +229,7 @@ def test_sensitivity_carries_each_row_s_warnings_as_predict_gives_them(tmp_path,
     assert cli.main(["sensitivity", "--input", str(src)]) == 0
     err = capsys.readouterr().err
     assert "warning: row 1: fast mode not resolved" in err
-    assert "warning: row 2: peak not reached" in err and "row 3:" not in err
+    assert "warning: row 2: peak not confirmed" in err and "row 3:" not in err
 
 
 def test_studies_say_when_a_subject_s_peak_is_one_predict_would_flag():
@@ -243,7 +243,7 @@ def test_studies_say_when_a_subject_s_peak_is_one_predict_would_flag():
         warnings.simplefilter("ignore")
         assert list(hipjax.predict(frame).peak_reached) == [False, True]
     with pytest.warns(population.StudyWarning, match=r"cohort, floor rigid: of 2 subjects, 1 "
-                      r"peak\(s\) not reached"):
+                      r"peak\(s\) not confirmed"):
         summary, _ = population.peaks_by_floor(frame, floors=["rigid"], source="cohort")
     assert summary.peak_reached_fraction[0] == 0.5
     with pytest.warns(population.StudyWarning, match="the designed floor: of 2 subjects, 1 "
