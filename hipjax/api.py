@@ -286,7 +286,9 @@ def _warn_if_changed(params):
 def _quantiles(parameter_set, params, inputs, subjects, pads, cfg, flags, progress):
     """Predictive quantiles of every row's peak over the set's posterior draws,
     all draws of all rows in one batch through simulate_batch."""
-    if isinstance(parameter_set, _params.ParameterSet) or not str(parameter_set).endswith(
+    if isinstance(parameter_set, _params.ParameterSet) and params.fit_file:
+        parameter_set = params.fit_file  # a fit result's set: its file's draws
+    elif isinstance(parameter_set, _params.ParameterSet) or not str(parameter_set).endswith(
             ".json"):
         parameter_set = params.name  # a named set's own spelling
         _warn_if_changed(params)

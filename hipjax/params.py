@@ -68,6 +68,15 @@ class ParameterSet:
     # what predict and every command run it with unless told otherwise.
     spring_law: str = dataclasses.field(default="nested", metadata={"static": True})
     contact: str = dataclasses.field(default="kelvin_voigt", metadata={"static": True})
+    # A set from a `hipjax fit` result: the file's path, and the stored set
+    # (data/parameters.csv) its values are relative to; "" for a stored set.
+    fit_file: str = dataclasses.field(default="", metadata={"static": True})
+    stored: str = dataclasses.field(default="", metadata={"static": True})
+
+    @property
+    def stored_name(self):
+        """The stored set this one is, or is made from (a fit result's base)."""
+        return self.stored or self.name
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
@@ -175,6 +184,22 @@ def _range_of(name):
     return None
 
 
+def differing(params, reference):
+    """{name: value} of the named parameters (known_names) of params that
+    differ from reference's (1e-12 relative): what a fit result must carry
+    to be params on top of reference."""
+    out = {}
+    for name in known_names(params):
+        value = value_of(params, name)
+        try:
+            before = value_of(reference, name)
+        except ValueError:
+            before = np.nan
+        if not np.isclose(value, before, rtol=1e-12, atol=0):
+            out[name] = float(value)
+    return out
+
+
 def check(params):
     """Refuse a ParameterSet (one made in Python, say by with_values) with a
     named parameter outside its RANGES or not finite, naming it (the check
@@ -222,7 +247,14 @@ def from_fit(path):
         if bounds is not None and not bounds[0] <= value <= bounds[1]:
             raise InputError(f"parameters.{key} = {value:g} is outside its physical range "
                              f"[{bounds[0]:g}, {bounds[1]:g}]", source=path)
-    params = load(base)
+    if base.endswith(".json") or "+" in base:
+        raise InputError(f"parameter_set_base {base!r} is another fit result's set, not a "
+                         f"stored one ({', '.join(available())}): refit with --parameter-set "
+                         "naming a stored set, or that fit result itself", source=path)
+    try:
+        params = load(base)
+    except InputError as err:
+        raise InputError(f"parameter_set_base {base!r}: {err.detail}", source=path) from None
     classes = report.get("damping_classes")
     if classes is not None:
         # a damping table of the fit's own BMI classes, every cell from `values`
@@ -243,6 +275,16 @@ def from_fit(path):
                          source=path)
     from hipjax import options
 
+    missing = [key for key in ("spring_law", "contact") if key not in report]
+    if missing:
+        # values fitted under one law mean little under another: a file that
+        # does not say which (hand-written, or edited) is run under its
+        # base's, and said so
+        import warnings
+
+        warnings.warn(f"{path}: names no {' or '.join(missing)} (hipjax fit writes them): "
+                      f"run under its base set's ({params.spring_law}, {params.contact}); if "
+                      "it was fitted under another, add the keys", UserWarning, stacklevel=3)
     try:
         law = options.parse(options.SpringLaw, report.get("spring_law", params.spring_law),
                             "spring_law").value
@@ -251,7 +293,8 @@ def from_fit(path):
     except ValueError as err:
         raise InputError(str(err), source=path) from None
     params = params.replace(spring_law=law, contact=contact)
-    return params.replace(name=f"{base}+{path.name}",
+    return params.replace(name=f"{base}+{path.name}", fit_file=str(path.resolve()),
+                          stored=base,
                           citations=params.citations + (f"hipjax fit result {path.name}",))
 
 

@@ -34,6 +34,16 @@ DRAW_COLUMNS = ("stiffness_coefficient_F", "stiffness_exponent_F", "stiffness_co
 OPTIONAL_COLUMNS = ("thickness_factor_F", "thickness_factor_M", "densification_factor",
                     "power_exponent", "skeletal_stiffness_kN_per_m", "jackknife_mass_fraction",
                     "video_fall_velocity_m_s")
+# The range every draw must lie in: a fit result's ranges
+# (hipjax.params.RANGES) for the set's own quantities; factors relative to
+# the set's values within 1/100 to 100 times; the error scales non-negative.
+DRAW_RANGES = {"stiffness_coefficient_F": (1e-3, 1e6), "stiffness_coefficient_M": (1e-3, 1e6),
+               "stiffness_exponent_F": (-5.0, 5.0), "stiffness_exponent_M": (-5.0, 5.0),
+               "damping_factor": (1e-2, 1e2), "sigma_model": (0.0, 10.0), "tau": (0.0, 10.0),
+               "thickness_factor_F": (1e-2, 1e2), "thickness_factor_M": (1e-2, 1e2),
+               "densification_factor": (0.0, 1e3), "power_exponent": (1.0, 5.0),
+               "skeletal_stiffness_kN_per_m": (1.0, 1e5),
+               "jackknife_mass_fraction": (0.01, 1.0), "video_fall_velocity_m_s": (0.01, 10.0)}
 QUANTILES = (0.05, 0.5, 0.95)
 # Draws used per prediction (spread evenly over the stored ones): the 5 % and
 # 95 % quantiles of 200 draws move by about 2 % of the interval's width
@@ -64,8 +74,13 @@ def load(parameter_set):
                           "effective sample size; its `warnings` say which): the intervals "
                           "are quantiles of draws that need not be the posterior's",
                           PosteriorWarning, stacklevel=2)
-        table = {k: np.asarray(draws[k], float) for k in DRAW_COLUMNS + OPTIONAL_COLUMNS
-                 if k in draws}
+        if not isinstance(draws, dict):
+            raise InputError("draws must map each quantity to its list of draws", source=path)
+        try:
+            table = {k: np.asarray(draws[k], float) for k in DRAW_COLUMNS + OPTIONAL_COLUMNS
+                     if k in draws}
+        except (TypeError, ValueError) as err:
+            raise InputError(f"posterior draws must be numbers ({err})", source=path) from None
     else:
         path = draws_file(text)
         if not path.exists():
@@ -79,9 +94,22 @@ def load(parameter_set):
         frame = data.read_csv(path, required=DRAW_COLUMNS, numeric=DRAW_COLUMNS)
         table = {k: frame[k].to_numpy(float) for k in DRAW_COLUMNS + OPTIONAL_COLUMNS
                  if k in frame.columns}
-    n = len(table[DRAW_COLUMNS[0]])
-    if n == 0 or any(not np.all(np.isfinite(v)) for v in table.values()):
+    missing = [k for k in DRAW_COLUMNS if k not in table]
+    if missing:
+        raise InputError(f"posterior draws lack {missing} (a draw has {list(DRAW_COLUMNS)})",
+                         source=path)
+    lengths = {k: np.shape(v) for k, v in table.items()}
+    n = len(table[DRAW_COLUMNS[0]]) if np.ndim(table[DRAW_COLUMNS[0]]) == 1 else -1
+    if n < 1 or any(shape != (n,) for shape in lengths.values()):
+        raise InputError(f"posterior draws must be lists of one number per draw, all of the "
+                         f"same length (found lengths {dict(lengths)})", source=path)
+    if any(not np.all(np.isfinite(v)) for v in table.values()):
         raise InputError("posterior draws must be finite numbers", source=path)
+    for key, (lo, hi) in DRAW_RANGES.items():
+        if key in table and not np.all((table[key] >= lo) & (table[key] <= hi)):
+            bad = table[key][~((table[key] >= lo) & (table[key] <= hi))][0]
+            raise InputError(f"posterior draws of {key} must lie in [{lo:g}, {hi:g}] (a draw "
+                             f"is {bad:g})", source=path)
     if n < PREDICT_DRAWS:
         warnings.warn(f"{path}: {n} posterior draws, fewer than the {PREDICT_DRAWS} the "
                       "predictive quantiles are designed for: the 5 % and 95 % quantiles are "

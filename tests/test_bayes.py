@@ -123,6 +123,7 @@ def _draws_file(path, base, rows):
                   "stiffness_coefficient_M": med["stiffness_coefficient_M"],
                   "stiffness_exponent_M": med["stiffness_exponent_M"]}
     path.write_text(json.dumps({"parameter_set_base": base, "parameters": parameters,
+                                "spring_law": "nested", "contact": "kelvin_voigt",
                                 "draws": draws}))
 
 
@@ -141,6 +142,10 @@ def test_predict_quantiles_are_those_of_the_draws(tmp_path):
                                drop_height_m=0.05),
                           dict(sex="M", height_m=1.80, mass_kg=82.0, floor="soft")])
     out = hipjax.predict(frame, parameter_set=str(path), uncertainty=True)
+    # the set loaded first is the same set: its draws are its file's
+    loaded = hipjax.predict(frame, parameter_set=hipjax.load_parameter_set(str(path)),
+                            uncertainty=True)
+    pd.testing.assert_frame_equal(loaded, out)
     # The independent route: one parameter set per draw, each a fit file of its
     # own, through plain predict.
     lau = hipjax.load_parameter_set("lau2022")
@@ -161,6 +166,33 @@ def test_predict_quantiles_are_those_of_the_draws(tmp_path):
         # Same subjects and coefficients by two routes: only rounding differs.
         np.testing.assert_allclose(out[column], np.quantile(peaks, q, axis=0), rtol=1e-9)
     assert (out.peak_force_q05_N <= out.peak_force_q95_N).all()
+
+
+def test_posterior_draws_out_of_their_range_or_malformed_are_refused(tmp_path):
+    # A damping factor of 1e6 gave "90 % predictive: 1.2e9 - 2.0e9 N" and a
+    # negative sigma a wider interval, both with exit 0; a missing or short
+    # column an IndexError. Each is refused, naming the file and the draws.
+    good = {"stiffness_coefficient_F": 1935.6, "stiffness_exponent_F": -1.4,
+            "stiffness_coefficient_M": 395.6, "stiffness_exponent_M": -0.755,
+            "damping_factor": 1.0, "sigma_model": 0.2, "tau": 0.1}
+    frame = pd.DataFrame([dict(sex="F", height_m=1.62, mass_kg=70.0)])
+    path = tmp_path / "post.json"
+    for change, match in (({"damping_factor": 1e6}, r"damping_factor must lie in \[0.01, 100\]"),
+                          ({"sigma_model": -0.5}, r"sigma_model must lie in \[0, 10\]"),
+                          ({"sigma_model": None}, r"lack \['sigma_model'\]"),
+                          ({"tau": "a"}, "must be numbers")):
+        rows = [{**good, **change} for _ in range(3)]
+        rows = [{k: v for k, v in r.items() if v is not None} for r in rows]
+        _draws_file(path, "lau2022", rows)
+        with pytest.raises(hipjax.InputError, match=match) as err:
+            hipjax.predict(frame, parameter_set=str(path), uncertainty=True)
+        assert "post.json" in str(err.value)
+    _draws_file(path, "lau2022", [good] * 3)
+    report = json.loads(path.read_text())
+    report["draws"]["tau"] = [0.1]
+    path.write_text(json.dumps(report))
+    with pytest.raises(hipjax.InputError, match="all of the same length"):
+        hipjax.predict(frame, parameter_set=str(path), uncertainty=True)
 
 
 def test_uncertainty_needs_draws():

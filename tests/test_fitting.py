@@ -561,3 +561,33 @@ def test_lsq_warnings_name_the_targets_by_their_ids():
     assert any("['drop_a', 'drop_c']" in w and "instant of contact" in w for w in out)
     assert any("['drop_c']" in w and "finer time step" in w for w in out)
     assert not any("np." in w or "int64" in w for w in out)
+
+
+def test_a_fit_started_from_a_fit_result_is_a_parameter_set_on_its_own(tmp_path):
+    # A fit from --parameter-set first.json wrote parameter_set_base
+    # "lau2022+first.json", which no command could read back. It now names
+    # the stored set, and carries the first file's values with its own.
+    import json
+    from hipjax import cli
+
+    first = tmp_path / "first.json"
+    first.write_text(json.dumps({"parameter_set_base": "lau2022",
+                                 "parameters": {"stiffness_exponent_F": -1.25},
+                                 "spring_law": "nested", "contact": "kelvin_voigt"}))
+    cases = synthetic_cases(n=4)
+    cases = cases.assign(target_peak_N=truth_peaks(cases) * 1.05)
+    src, out = tmp_path / "cases.csv", tmp_path / "second.json"
+    cases.to_csv(src, index=False)
+    assert cli.main(["fit", "--input", str(src), "--fit", "damping_F_normal", "--starts", "1",
+                     "--parameter-set", str(first), "--output", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["parameter_set_base"] == "lau2022"
+    assert report["parameters"]["stiffness_exponent_F"] == -1.25
+    second = hipjax.load_parameter_set(str(out))
+    assert hipjax.params.value_of(second, "stiffness_exponent_F") == -1.25
+    assert second.stored_name == "lau2022" and second.fit_file == str(out.resolve())
+    # a file of the old form says what is wrong with it
+    report["parameter_set_base"] = "lau2022+first.json"
+    out.write_text(json.dumps(report))
+    with pytest.raises(hipjax.InputError, match="another fit result's set, not a stored one"):
+        hipjax.load_parameter_set(str(out))

@@ -102,7 +102,7 @@ def run(args):
                               "error": np.where(cal.log_target, pred / cal.value - 1,
                                                 pred - cal.value),
                               "error_unit": np.where(cal.log_target, "relative", "absolute")})
-    report = {"method": args.method, "parameter_set_base": base.name,
+    report = {"method": args.method, "parameter_set_base": base.stored_name,
               "spring_law": cal.law, "contact": cal.contact,
               "parameters": fitted,
               "coefficients": {n: float(v) for n, v in zip(cal.names, theta)},
@@ -217,15 +217,9 @@ def prior_like_directions(names, cov, prior_sd, like=PRIOR_LIKE):
 def _native(fitted_set, base, cal):
     """The fitted set as `parameters` of a fit result (names of
     hipjax.params.known_names that differ from the base set)."""
-    out = {}
-    for name in hparams.known_names(fitted_set):
-        value = hparams.value_of(fitted_set, name)
-        try:
-            before = hparams.value_of(base, name)
-        except ValueError:
-            before = np.nan
-        if not np.isclose(value, before, rtol=1e-12, atol=0):
-            out[name] = float(value)
+    # on top of the stored set (a start from a fit result moved more than this fit)
+    base = hparams.load(base.stored_name)
+    out = hparams.differing(fitted_set, base)
     for name in ("densification_factor", "power_exponent", "jackknife_mass_fraction",
                  "video_fall_velocity_m_s", "skeletal_stiffness_kN_per_m"):
         if name not in out and not np.isclose(hparams.value_of(fitted_set, name),

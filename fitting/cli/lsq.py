@@ -9,6 +9,7 @@ import pandas as pd
 
 import hipjax
 from hipjax import io
+from hipjax import params as hparams
 from hipjax.commands import _common
 
 from fitting import experiments
@@ -86,6 +87,9 @@ def run(args):
                                  for c in fitted.bmi_class_labels]))
     parameters = {k: _spec.get(fitted, k) for k in keys
                   if fitted.has_damping or not k.startswith("damping")}
+    # on top of the stored set: what a start from another fit result moved too
+    root = hparams.load(params.stored_name)
+    parameters = {**hparams.differing(fitted, root), **parameters}
     values = {n: _spec.get(fitted, n) for n in names}
     peaks = np.asarray(problem.peaks(result.z))
     sim = problem.simulate(result.z)
@@ -116,7 +120,7 @@ def run(args):
         "parameters": parameters,
         "fitted": names,
         "fitted_values": values,
-        "parameter_set_base": params.name,
+        "parameter_set_base": params.stored_name,
         # the damping table's classes (--bmi-classes may differ from the base set's)
         **({"damping_classes": {"edges": list(map(float, fitted.bmi_class_edges)),
                                 "labels": list(fitted.bmi_class_labels)}}
