@@ -262,20 +262,7 @@ def _curves(traj):
 def _warn_if_changed(params):
     """A warning where a ParameterSet differs from the stored set of its name:
     the posterior draws are the stored set's and may not hold the changes."""
-    import dataclasses
-
-    try:
-        stored = _params.load(params.name)
-    except InputError:
-        return
-
-    def same(a, b):
-        if isinstance(a, jax.Array) or isinstance(b, jax.Array):
-            return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
-        return a == b
-
-    changed = [f.name for f in dataclasses.fields(params) if f.name not in ("name", "citations")
-               and not same(getattr(params, f.name), getattr(stored, f.name))]
+    changed = _params.changed(params)
     if changed:
         warnings.warn(f"uncertainty: the posterior draws are those of the stored set "
                       f"'{params.name}', and this set differs from it in {changed}: the "

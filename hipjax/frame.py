@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from hipjax import data, fall, protector, tissue
+from hipjax import params as _params
 from hipjax.errors import InputError
 from hipjax.io import OTHER_SEPARATORS
 from hipjax.subjects import Subjects
@@ -672,7 +673,7 @@ def to_frame(frame, inputs, subjects, floors, flags, params, res, pads=None):
     out["floor_thickness_m"] = np.where(rigid, nan, subjects.floor_thickness_m)
     out["floor_mass_kg"] = np.where(rigid, nan, np.asarray(inputs.floor_mass_kg, float))
     out["floor_damping_ratio"] = np.where(rigid, nan, subjects.floor_damping_ratio)
-    out["parameter_set"] = params.name
+    out["parameter_set"] = _params.label(params)
     out["damping_class"] = np.where(subjects.has_tissue_damping, "given",
                                     params.class_labels(subjects.sex, bmi))
     given = np.stack([np.asarray(m, bool) for m in (

@@ -200,6 +200,40 @@ def differing(params, reference):
     return out
 
 
+def changed(params):
+    """The fields in which params differs from the set its name gives (the
+    stored set, or its fit result's file): [] for the set itself, None where
+    there is none to compare with."""
+    try:
+        stored = load(params.fit_file) if params.fit_file else _load_named(params.name)
+    except InputError:
+        return None
+
+    def same(a, b):
+        if isinstance(a, (jax.Array, np.ndarray)) or isinstance(b, (jax.Array, np.ndarray)):
+            try:
+                return np.array_equal(np.asarray(a, float), np.asarray(b, float),
+                                      equal_nan=True)
+            except (TypeError, jax.errors.ConcretizationTypeError):
+                return False
+        return a == b
+
+    return [f.name for f in dataclasses.fields(params)
+            if f.name not in ("name", "citations", "fit_file", "stored")
+            and not same(getattr(params, f.name), getattr(stored, f.name))]
+
+
+def label(params):
+    """The set's name as an output records it: with ", modified (...)" where
+    its values are not those of the set of that name (a set changed in
+    Python, say by with_values, keeps its name)."""
+    fields = changed(params)
+    if not fields:
+        return params.name
+    shown = ", ".join(fields[:3]) + (", ..." if len(fields) > 3 else "")
+    return f"{params.name}, modified ({shown})"
+
+
 def check(params):
     """Refuse a ParameterSet (one made in Python, say by with_values) with a
     named parameter outside its RANGES or not finite, naming it (the check

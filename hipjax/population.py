@@ -21,6 +21,7 @@ import pandas as pd
 from hipjax import api, data, devices, runner, options, protector, risk, tissue
 from hipjax import fall as fall_model
 from hipjax import frame as _frame
+from hipjax import params as _params
 from hipjax.subjects import Subjects, resolve
 
 DEFAULT_COHORT = {
@@ -140,7 +141,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
             if threshold_N is not None:
                 row[f"fraction_above_{threshold_N:g}_N"] = float(np.mean(p > threshold_N))
             # the model the row ran (a summary read later says which it was)
-            row.update(parameter_set=params.name, spring_law=law.value, contact=cont.value)
+            row.update(parameter_set=_params.label(params), spring_law=law.value,
+                       contact=cont.value)
             rows.append(row)
     return pd.DataFrame(rows), peaks
 
@@ -420,7 +422,8 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
             "peak_reached_fraction": float(np.mean(final.peak_reached)),
             "max_deflection_fraction": float(jnp.max(fraction)), "limit": limit,
             "feasible": feasible, "on_bound": on_bound, "protectors": worn,
-            "parameter_set": params.name, "spring_law": law.value, "contact": cont.value,
+            "parameter_set": _params.label(params), "spring_law": law.value,
+            "contact": cont.value,
             "converged": bool(feasible and open_gain <= OPEN_GAIN and (moved < 1e-3 or (
                 len(round_peaks) > 1 and abs(round_peaks[-1] - round_peaks[-2])
                 <= 1e-3 * abs(round_peaks[-1])))),
@@ -622,7 +625,8 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
            "best_unbottomed_step": went_back,
            "time_step_s": float(plan.time_step_s.min()),
            "like": name, "held_fixed": fixed, "floor": floor,
-           "parameter_set": params.name, "spring_law": law.value, "contact": cont.value,
+           "parameter_set": _params.label(params), "spring_law": law.value,
+           "contact": cont.value,
            "history": history}
     if grid is not None:
         ts = np.exp(np.linspace(float(lo[0]), float(hi[0]), grid[0]))

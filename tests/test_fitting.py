@@ -591,3 +591,21 @@ def test_a_fit_started_from_a_fit_result_is_a_parameter_set_on_its_own(tmp_path)
     out.write_text(json.dumps(report))
     with pytest.raises(hipjax.InputError, match="another fit result's set, not a stored one"):
         hipjax.load_parameter_set(str(out))
+
+
+def test_a_set_changed_in_python_is_recorded_as_changed():
+    # with_values kept the set's name: a 20 kN/m skeleton gave 2252 N against
+    # the set's 3806 N, and the output said "hipjax-calibrated".
+    subject = pd.DataFrame({"sex": ["F"], "height_m": [1.62], "mass_kg": [58.0]})
+    calibrated = hipjax.load_parameter_set("hipjax-calibrated")
+    moved = hipjax.params.with_values(calibrated, ["skeletal_stiffness_kN_per_m"],
+                                      [jnp.asarray(20.0)])
+    same, other = (hipjax.predict(subject, parameter_set=p) for p in (calibrated, moved))
+    assert same.parameter_set[0] == "hipjax-calibrated"
+    assert other.parameter_set[0] == "hipjax-calibrated, modified (skeletal_stiffness_kN_per_m)"
+    assert other.peak_force_N[0] < same.peak_force_N[0]
+    from hipjax import population
+
+    summary, _ = population.peaks_by_floor(subject, ["rigid"], parameter_set=moved,
+                                           progress=False)
+    assert summary.parameter_set[0] == other.parameter_set[0]
