@@ -104,7 +104,8 @@ class Problem:
         allowed = CASE_COLUMNS + (target_column,)
         inputs, subjects, _, _, _ = hipjax.prepare(cases, parameter_set=params,
                                                    source=source, allowed=allowed)
-        spring_law, contact = _api.laws(params, spring_law, contact, subjects, source)
+        spring_law, contact = _api.laws(params, spring_law, contact, subjects, source,
+                                        refit=True)
         cfg = runner.config(inputs, dt=dt, spring=options.SPRING_FOR_GRADIENTS,
                            spring_law=spring_law, contact=contact)
         names = tuple(s.name for s in specs)

@@ -46,18 +46,32 @@ def prepare(frame, *, parameter_set=None, source="input", allowed=(), carried=Tr
 
 
 class LawWarning(UserWarning):
-    """A tissue law asked for that the parameter set's constants make
-    another law (the bottoming law with its term off is the nested law)."""
+    """A tissue law asked for that the parameter set does not support: its
+    constants make it another law (the bottoming law with its term off is
+    the nested law), or its values were fitted under another."""
 
 
-def laws(params, spring_law=None, contact=None, subjects=None, source="input"):
+def laws(params, spring_law=None, contact=None, subjects=None, source="input",
+         refit=False):
     """(spring law, contact) for a run: the ones asked for, else the
     parameter set's own (data/parameter_sets.csv), checked; with `subjects`
     (prepare's), a column the law does not use is refused (the power law has
     no stages: a third_stage_factor would be unused). The bottoming law under
     a set whose densification_factor is 0 is warned (LawWarning): it is then
-    the nested law, to rounding."""
+    the nested law, to rounding. An override of a set that hipjax fitted
+    (any but lau2022, whose regressions were measured) is warned too, unless
+    the caller refits the set under it (`refit`)."""
     law = options.parse(options.SpringLaw, spring_law or params.spring_law, "spring_law")
+    cont = options.parse(options.Contact, contact or params.contact, "contact")
+    calibrated = params.fit_file or params.stored_name != _params.DEFAULT_SET
+    moved = [f"{what} {mine.value} (its own: {own})" for what, mine, own in (
+        ("spring_law", law, params.spring_law), ("contact", cont, params.contact))
+        if mine.value != own]
+    if calibrated and moved and not refit:
+        warnings.warn(f"{' and '.join(moved)}: parameter set '{params.name}' was fitted to data "
+                      "under its own law and contact, and its values are no calibration under "
+                      "others (drop the override, or fit a set under it: hipjax fit --law, "
+                      "--contact)", LawWarning, stacklevel=3)
     if law == options.SpringLaw.BOTTOMING:
         try:
             off = float(np.asarray(params.densification_factor)) == 0.0
@@ -78,7 +92,7 @@ def laws(params, spring_law=None, contact=None, subjects=None, source="input"):
                              "or choose a staged law (nested, stage, bottoming, series)",
                              source=source, row=int(np.argmax(given)) + 1,
                              column="third_stage_factor")
-    return law, options.parse(options.Contact, contact or params.contact, "contact")
+    return law, cont
 
 
 def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients=False,

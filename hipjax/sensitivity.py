@@ -71,7 +71,8 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     d_peak, elasticity,
     `through`: "direct" for a quantity held as given, "model" for height and
     body mass acting through the fall model and the BMI regressions, and
-    `warnings`: the row's, as predict gives them (a derivative of a peak
+    the model (`parameter_set`, `spring_law`, `contact`, as predict records
+    them) and `warnings`: the row's, as predict gives them (a derivative of a peak
     that is flagged, say not resolved or not confirmed, is no better than
     the peak).
 
@@ -142,6 +143,9 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
             keep = present & ~(no_plateau & (field == "plateau_force_N"))
             rows.append(_block(np.flatnonzero(keep), name, value, d, peaks, "direct"))
     table = pd.concat(rows, ignore_index=True)
+    # the model the derivatives are of, as predict records it
+    for column in ("parameter_set", "spring_law", "contact"):
+        table[column] = predicted[column].to_numpy(object)[table.row.to_numpy() - 1]
     table["warnings"] = predicted.warnings.to_numpy(object)[table.row.to_numpy() - 1]
     # the user's label columns (an id, a study), beside the row they name
     labels = [col for col in _frame.PASSTHROUGH if col in frame.columns]

@@ -5,6 +5,8 @@ at its thickness, in series with a linear skeletal spring). Against their
 writing in hipjax.reference, SciPy at tight tolerance, an energy bound and
 finite differences."""
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -352,3 +354,28 @@ def test_the_bottoming_law_with_its_term_off_says_so_and_a_set_out_of_range_is_r
         with pytest.raises(hipjax.InputError,
                            match=rf"{name} = .* is outside its physical range ?{bounds}"):
             hipjax.predict(frame, parameter_set=bad, spring_law="bottoming", progress=False)
+
+
+def test_overriding_a_fitted_set_s_law_is_warned_and_recorded():
+    # hipjax-calibrated under the nested law gave 4144 N against its own
+    # 3806 N with no word (with --uncertainty the same override is refused).
+    from hipjax import sensitivity
+
+    frame = pd.DataFrame({"sex": ["F"], "height_m": [1.62], "mass_kg": [58.0]})
+    with pytest.warns(hipjax.api.LawWarning, match=r"spring_law nested \(its own: series\)"):
+        out = hipjax.predict(frame, parameter_set="hipjax-calibrated", spring_law="nested")
+    assert (out.spring_law[0], out.contact[0]) == ("nested", "hunt_crossley")
+    with warnings.catch_warnings():
+        # lau2022's regressions were measured, not fitted under a law; a
+        # fit that refits a set under another law is no override
+        warnings.simplefilter("error", hipjax.api.LawWarning)
+        hipjax.predict(frame, spring_law="series")
+        hipjax.predict(frame, parameter_set="hipjax-calibrated")
+        cases = frame.assign(fall="pointmass", drop_height_m=0.05, target_peak_N=1000.0)
+        from fitting import Problem
+
+        Problem(cases, "hipjax-calibrated", ["stiffness_exponent_F"], spring_law="nested")
+    with pytest.warns(hipjax.api.LawWarning):
+        table = sensitivity.local(frame, parameter_set="hipjax-calibrated", spring_law="nested")
+    assert set(zip(table.parameter_set, table.spring_law, table.contact)) == {
+        ("hipjax-calibrated", "nested", "hunt_crossley")}

@@ -103,12 +103,19 @@ def run(args):
     if args.output:
         # the file says what was sampled, and how
         kind = {name: f"{k}:{a:g},{b:g}" for name, (k, a, b) in dist.items()}
+        # the model the samples ran (the set's own law and contact unless overridden)
+        from hipjax import options
+
+        model = _params.load(args.parameter_set or _params.DEFAULT_SET)
+        law = options.parse(options.SpringLaw, args.spring_law or model.spring_law, "spring_law")
+        cont = options.parse(options.Contact, args.contact or model.contact, "contact")
         # every fixed input of the samples, under its own column name
         fixed = {f"fixed_{k}": v for k, v in base.items() if v is not None}
         c.write_csv(table.assign(distribution=table.input.map(kind),
                                  base_samples=args.base_samples, seed=args.seed,
                                  **fixed,
-                                 parameter_set=args.parameter_set or _params.DEFAULT_SET,
+                                 parameter_set=_params.label(model),
+                                 spring_law=law.value, contact=cont.value,
                                  hipjax_version=hipjax.__version__), args.output)
     if args.plot:
         pad = base["protector"]
