@@ -349,3 +349,23 @@ def test_the_calibrations_relaxed_steps_against_steps_four_times_finer():
     rel = np.abs(a[:, cal.log_target] / b[:, cal.log_target] - 1)
     assert rel.max() < 1e-3, rel.max()
     assert np.abs(a - b)[:, ~cal.log_target].max() < 5e-3
+
+
+def test_a_measurement_given_twice_is_named_by_the_bayesian_fit(tmp_path):
+    # map and nuts counted a row repeated under another id (and cited from
+    # another notebook) as a second measurement without a word; lsq says it
+    # counts it once.
+    from fitting.cli.bayes import _warnings
+
+    rows = pd.DataFrame({"target_id": ["d1", "d2", "d1b"], "study": "lab",
+                         "sex": ["F", "M", "F"], "height_m": [1.60, 1.78, 1.60],
+                         "mass_kg": [55.0, 78.0, 55.0], "fall": "pointmass",
+                         "drop_height_m": 0.05, "floor": "rigid", "quantity": "peak_force",
+                         "value": [1150.0, 1450.0, 1150.0], "sd": 80.0,
+                         "source": ["nb1", "nb1", "nb2"], "obtained": "reported"})
+    for frame, want in ((rows, True), (rows.iloc[:2], False)):
+        path = tmp_path / "m.csv"
+        frame.to_csv(path, index=False)
+        cal = bayes.prepare(str(path))
+        said = _warnings(cal, None, np.ones(np.shape(cal.design.weights)[1]))
+        assert any("target(s) ['d1b'] repeat an earlier row" in w for w in said) == want

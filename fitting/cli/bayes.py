@@ -284,6 +284,16 @@ def _parity(residuals, path):
 
 def _warnings(cal, post, time_to_peak):
     out = []
+    # a row given twice (another id, the same inputs and value) is two
+    # measurements to the likelihood: said, as lsq says it counts it once
+    labels = [c for c in ("target_id", "case_id", "study", "source", "location", "doi",
+                          "obtained", "note", "id")
+              if c in cal.targets.columns]
+    repeated = cal.targets.drop(columns=labels).astype(str).duplicated().to_numpy()
+    if repeated.any():
+        ids = cal.targets["target_id"].iloc[np.flatnonzero(repeated)].tolist()
+        out.append(f"target(s) {ids} repeat an earlier row's inputs and measured value: the "
+                   "likelihood counts each as a second measurement; drop it if it is a copy")
     free = len(cal.names)
     if free >= cal.n_targets:
         out.append(f"{free} physical coefficients for {cal.n_targets} targets: the priors "
