@@ -295,6 +295,12 @@ def from_fit(path):
         try:
             edges = tuple(float(e) for e in classes["edges"])
             labels = tuple(str(label) for label in classes["labels"])
+            if any(not math.isfinite(e) for e in edges) or list(edges) != sorted(set(edges)):
+                raise ValueError(f"edges {list(edges)} must be finite BMIs in increasing "
+                                 "order")
+            if len(labels) != len(edges) + 1 or len(set(labels)) != len(labels):
+                raise ValueError(f"{len(edges)} edges split BMI into {len(edges) + 1} classes: "
+                                 f"give as many distinct labels (got {list(labels)})")
             params = params.with_damping(np.full((2, len(labels)), np.nan), edges, labels)
         except (KeyError, TypeError, ValueError) as err:
             raise InputError(f"damping_classes: {err}", source=path) from None

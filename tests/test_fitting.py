@@ -433,6 +433,15 @@ def test_a_fit_result_file_is_a_parameter_set(tmp_path):
                                   "damping_classes": {"edges": [], "labels": ["all"]}}))
     with pytest.raises(hipjax.InputError, match="a class without its damping"):
         hipjax.predict(two, parameter_set=str(by_sex))
+    # classes out of order gave a BMI-27 woman one class's label and another's damping
+    by_sex.write_text(json.dumps({"parameter_set_base": "lau2022",
+                                  "parameters": {f"damping_{s}_{c}": 500.0
+                                                 for s in "FM" for c in "abc"},
+                                  "damping_classes": {"edges": [30, 25],
+                                                      "labels": ["a", "b", "c"]}}))
+    with pytest.raises(hipjax.InputError, match=r"edges \[30.0, 25.0\] must be finite BMIs in "
+                                                "increasing order"):
+        hipjax.predict(two, parameter_set=str(by_sex))
 
 
 def test_huber_loss_is_the_documented_function():
