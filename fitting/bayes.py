@@ -47,6 +47,7 @@ import pandas as pd
 
 import hipjax
 from hipjax import runner, options, tissue
+from hipjax.errors import InputError
 
 from fitting import observe
 
@@ -179,16 +180,29 @@ def prepare(targets, parameter_set="lau2022", *, dt=None, contact=None,
     targets may also be a measurements file's path or frame (the columns
     `hipjax fit --template` writes): fitting.experiments.read reads it."""
     calibrate_inputs = bool(inputs)
+    source = targets.attrs.get("source", "targets") if isinstance(targets, pd.DataFrame) \
+        else "targets"
     if not isinstance(targets, pd.DataFrame) or "protocol" not in targets.columns:
         from fitting import experiments
 
+        if not isinstance(targets, pd.DataFrame):
+            source = str(targets)
         targets = experiments.read(targets)
     targets = targets.reset_index(drop=True)
     des = observe.design(targets)
     params = hipjax.load_parameter_set(parameter_set) if isinstance(parameter_set, str) \
         else parameter_set
-    inputs, subjects, _, _, _ = hipjax.prepare(des.subjects, parameter_set=params,
-                                               source="targets")
+    try:
+        inputs, subjects, _, _, _ = hipjax.prepare(des.subjects, parameter_set=params,
+                                                   source=source)
+    except InputError as err:
+        # the design's subject named by the first target (a file row) that simulates it
+        row = None
+        if err.row is not None:
+            uses = (np.asarray(des.weights) != 0) | (np.asarray(des.ref_weights) != 0)
+            first = np.flatnonzero(uses[:, err.row - 1])
+            row = int(first[0]) + 1 if first.size else None
+        raise InputError(err.detail, source=source, row=row, column=err.column) from None
     sex = np.asarray(subjects.sex, int)
     bmi = np.asarray(tissue.bmi(np.asarray(subjects.height_m), np.asarray(subjects.mass_kg)))
     dt = CALIBRATION_DT_S if dt is None else float(dt)

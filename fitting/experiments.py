@@ -274,6 +274,8 @@ def read(path_or_frame, *, source=None):
     out = out.reset_index(drop=True)
     # whether the file gave measurement spreads
     out.attrs["sd_given"] = sd_given
+    # its rows are the file's, in order: errors found later name the file
+    out.attrs["source"] = str(source)
     return out
 
 

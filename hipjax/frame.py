@@ -136,8 +136,11 @@ def _numbers(frame, column, source):
     if not ok.all():
         i = int(np.argmax(~ok))
         bracket = "(" if open_low else "["
-        raise InputError(f"{values[i]:.12g} is outside the valid range {bracket}{low:g}, {high:g}]",
-                         source=source, row=i + 1, column=column)
+        hint = ""
+        if column.endswith("_m") and high < values[i] <= 1000 * high:
+            hint = " (in cm or mm? give metres)"
+        raise InputError(f"{values[i]:.12g} is outside the valid range {bracket}{low:g}, "
+                         f"{high:g}]{hint}", source=source, row=i + 1, column=column)
     return values, given
 
 

@@ -369,3 +369,21 @@ def test_a_measurement_given_twice_is_named_by_the_bayesian_fit(tmp_path):
         cal = bayes.prepare(str(path))
         said = _warnings(cal, None, np.ones(np.shape(cal.design.weights)[1]))
         assert any("target(s) ['d1b'] repeat an earlier row" in w for w in said) == want
+
+
+def test_a_measurements_file_s_bad_row_is_named_by_the_file_and_row(tmp_path):
+    # The Bayesian fit's errors said "targets, row 1"; they name the file and
+    # its row, and a height in cm says so.
+    rows = pd.DataFrame({"target_id": ["d1", "d2"], "study": "lab", "sex": ["F", "M"],
+                         "height_m": [1.60, 178.0], "mass_kg": [55.0, 78.0],
+                         "fall": "pointmass", "drop_height_m": 0.05, "floor": "rigid",
+                         "quantity": "peak_force", "value": [1150.0, 1450.0], "sd": 80.0})
+    path = tmp_path / "m.csv"
+    rows.to_csv(path, index=False)
+    with pytest.raises(hipjax.InputError, match=r"m.csv, row 2, column 'height_m': 178 is "
+                                                r"outside .* \(in cm or mm\? give metres\)"):
+        bayes.prepare(str(path))
+    from fitting import experiments
+
+    with pytest.raises(hipjax.InputError, match=r"m.csv, row 2, column 'height_m'"):
+        bayes.prepare(experiments.read(str(path)))
