@@ -221,6 +221,10 @@ def test_a_fit_pressed_on_its_bound_says_so_and_predict_s_refusal_is_passed_on(t
     # on the bound, not past it (to rounding of exp(log(1e4))), and so its interval
     assert report["fitted_values"]["stiffness_at_25_F"] <= upper * (1 + 1e-12)
     assert report["ci95"]["stiffness_at_25_F"][1] <= upper * (1 + 1e-12)
+    # an interval clipped at the bound says so, and the printout says converged: False
+    assert any(w.startswith("stiffness_at_25_F: the 95 % interval is cut at its upper bound")
+               for w in report["warnings"])
+    assert "converged: False (" in capsys.readouterr().out
     refused = [w for w in report["warnings"] if w.startswith("predict refuses")]
     assert refused and "outside [100, 1e+07] N/m" in refused[0]
     assert not any("refit from the fitted values" in w for w in report["warnings"])

@@ -113,6 +113,8 @@ def run(args):
         residuals.insert(residuals.columns.get_loc("rel_error") + 1, "log_error",
                          np.asarray(problem.residuals(result.z)))
     _print_table(names, values, ci, identified)
+    print(f"converged: {bool(result.converged)}"
+          + ("" if result.converged or not result.message else f" ({result.message})"))
     for text in warnings:
         print(f"warning: {text}", file=sys.stderr)
     report = {
@@ -226,6 +228,16 @@ def _warnings(names, problem, t_peak, ci, z, ids, refit=True):
         out.append(f"target(s) {[ids[i] for i in np.flatnonzero(repeated)]} repeat an earlier "
                    "row's inputs and measured value: counted once for the intervals (a copy "
                    "is not a second measurement)")
+    for spec in problem.specs:
+        # an interval clipped at a bound of the fit: its end there is the
+        # bound's, not the data's
+        low, high = ci.get(spec.name, (np.nan, np.nan))
+        cut = [f"{side} bound ({bound:g})" for side, end, bound in (
+            ("lower", low, spec.lower), ("upper", high, spec.upper))
+            if np.isfinite(end) and np.isclose(end, bound, rtol=1e-9, atol=0)]
+        if cut:
+            out.append(f"{spec.name}: the 95 % interval is cut at its {' and '.join(cut)}, "
+                       "where the fit stops it; the data would reach past it")
     n_targets = len(problem.targets.peak_N)
     if len(names) >= n_targets:
         out.append(f"{len(names)} free parameters for {n_targets} targets: the fit can match "
