@@ -643,3 +643,12 @@ def test_predict_s_plot_labels_the_table_s_peak(tmp_path, capsys, monkeypatch):
     legend = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
     assert legend[1].endswith(f"{table.peak_force_N[1]:.0f} N at "
                               f"{1e3 * table.time_to_peak_s[1]:.1f} ms")
+
+
+def test_protector_design_says_when_its_steps_ran_out(capsys):
+    # converged: False was printed with no advice, where floor-design says
+    # to give more steps
+    code, out, err = call(capsys, "protector-design", "--subjects", "4", "--steps", "2")
+    assert code == 0, err
+    assert "converged: False" in out
+    assert "not converged after 2 steps" in err and "give more --steps" in err

@@ -100,6 +100,9 @@ def run(args):
     elif r.get("best_unbottomed_step"):
         c.warn("the optimiser's last step bottomed the pad out for some subject: the design "
                "is its best step where no subject did (converged: false)")
+    elif not r["converged"]:
+        c.warn(f"the design is not converged after {args.steps} steps (the optimiser was "
+               "still moving it): give more --steps")
     if "grid_best" in r and r["grid_best"]["bottomed_out_fraction"] > 0:
         c.warn("every pad of the grid bottoms out for some subject: its best is not a design "
                "to take either")
