@@ -333,6 +333,19 @@ def from_fit(path):
     except ValueError as err:
         raise InputError(str(err), source=path) from None
     params = params.replace(spring_law=law, contact=contact)
+    from hipjax import tissue
+
+    used = {"densification_onset": tissue.bottoms_out(law),
+            "densification_factor": tissue.bottoms_out(law),
+            "power_exponent": law == options.SpringLaw.POWER.value,
+            "skeletal_stiffness_kN_per_m": law == options.SpringLaw.SERIES.value}
+    unused = [key for key, is_used in used.items() if key in values and not is_used]
+    if unused:
+        import warnings
+
+        warnings.warn(f"{path}: {unused} are not constants of the {law} law it names: they are "
+                      "kept in the set, and no command runs them unless a law that has them "
+                      "is asked for", UserWarning, stacklevel=3)
     return params.replace(name=f"{base}+{path.name}", fit_file=str(path.resolve()),
                           stored=base,
                           citations=params.citations + (f"hipjax fit result {path.name}",))

@@ -622,3 +622,16 @@ def test_a_set_changed_in_python_is_recorded_as_changed():
     summary, _ = population.peaks_by_floor(subject, ["rigid"], parameter_set=moved,
                                            progress=False)
     assert summary.parameter_set[0] == other.parameter_set[0]
+
+
+def test_a_fit_result_s_value_its_law_does_not_use_is_named(tmp_path):
+    # a bottoming steepness in a series-law file was dropped without a word
+    import json
+
+    path = tmp_path / "series.json"
+    path.write_text(json.dumps({"parameter_set_base": "lau2022",
+                                "parameters": {"densification_factor": 5.0},
+                                "spring_law": "series", "contact": "kelvin_voigt"}))
+    with pytest.warns(UserWarning, match=r"\['densification_factor'\] are not constants of "
+                                         "the series law"):
+        hipjax.load_parameter_set(str(path))
