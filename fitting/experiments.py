@@ -195,6 +195,15 @@ def read(path_or_frame, *, source=None):
     sd = np.where(ranged & np.isnan(sd), value * np.log(np.abs(high / low)) / 4.0, sd)
     for i in np.flatnonzero(np.isfinite(sd) & (sd < 0)):
         raise InputError("sd must be >= 0", source=source, row=int(i) + 1, column="sd")
+    # a spread in the value's own unit is a share of it (attenuations, in
+    # points, can be near 0): far below 0.1 % or above twice it, in another unit?
+    share = np.abs(sd) / np.where(np.abs(value) > 0, np.abs(value), np.nan)
+    odd = np.isfinite(share) & ~att & ((share < 1e-3) | (share > 2.0)) & ~ranged
+    if odd.any():
+        rows = (np.flatnonzero(odd) + 1).tolist()
+        warnings.warn(f"{source}: row(s) {rows[:10]}: sd is {share[odd][0]:.2g} times the value "
+                      "(a measured spread is mostly 1-50 % of it): is it in the value's unit "
+                      "(N for forces, N/m for stiffnesses)?", stacklevel=2)
     weight = number("weight")
     for i in np.flatnonzero(np.isfinite(weight) & (weight < 0)):
         raise InputError("weight must be >= 0", source=source, row=int(i) + 1, column="weight")

@@ -635,3 +635,19 @@ def test_a_fit_result_s_value_its_law_does_not_use_is_named(tmp_path):
     with pytest.warns(UserWarning, match=r"\['densification_factor'\] are not constants of "
                                          "the series law"):
         hipjax.load_parameter_set(str(path))
+
+
+def test_an_sd_in_another_unit_is_warned():
+    # sd 0.07 N on a 1150 N peak (given in kN?) was taken as given
+    from fitting import experiments
+
+    rows = pd.DataFrame({"target_id": ["d1", "d2"], "sex": ["F", "M"],
+                         "height_m": [1.60, 1.78], "mass_kg": [55.0, 78.0],
+                         "fall": "pointmass", "drop_height_m": 0.05, "floor": "rigid",
+                         "quantity": "peak_force", "value": [1150.0, 1450.0],
+                         "sd": [0.07, 80.0]})
+    with pytest.warns(UserWarning, match=r"row\(s\) \[1\]: sd is 6.1e-05 times the value"):
+        experiments.read(rows)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*sd is")
+        experiments.read(rows.assign(sd=[80.0, 90.0]))
