@@ -251,6 +251,31 @@ def check(params):
                              source=f"parameter set '{params.name}'")
 
 
+def _warn_format(report, path):
+    """A warning where a fit result is not one this hipjax wrote: an
+    unknown method, or a newer hipjax's file (its keys may mean more)."""
+    import warnings
+
+    import hipjax
+
+    method = report.get("method")
+    if method is not None and method not in ("lsq", "map", "nuts"):
+        warnings.warn(f"{path}: method {method!r} is none of hipjax fit's (lsq, map, nuts): "
+                      "read as a hand-written set", UserWarning, stacklevel=4)
+    run = report.get("run")
+    version = run.get("hipjax_version") if isinstance(run, dict) else None
+
+    def parts(text):
+        try:
+            return tuple(int(x) for x in str(text).split(".")[:3])
+        except ValueError:
+            return None
+    if version is not None and parts(version) is not None and parts(hipjax.__version__) \
+            is not None and parts(version) > parts(hipjax.__version__):
+        warnings.warn(f"{path}: written by hipjax {version}, newer than this {hipjax.__version__}"
+                      ": keys it added are not read", UserWarning, stacklevel=4)
+
+
 def from_fit(path):
     """The parameter set a `hipjax fit` JSON file describes: its base set with
     the fitted values, named after the file. Every value is checked: a
@@ -281,6 +306,7 @@ def from_fit(path):
         if bounds is not None and not bounds[0] <= value <= bounds[1]:
             raise InputError(f"parameters.{key} = {value:g} is outside its physical range "
                              f"[{bounds[0]:g}, {bounds[1]:g}]", source=path)
+    _warn_format(report, path)
     if base.endswith(".json") or "+" in base:
         raise InputError(f"parameter_set_base {base!r} is another fit result's set, not a "
                          f"stored one ({', '.join(available())}): refit with --parameter-set "

@@ -651,3 +651,17 @@ def test_an_sd_in_another_unit_is_warned():
     with warnings.catch_warnings():
         warnings.filterwarnings("error", message=".*sd is")
         experiments.read(rows.assign(sd=[80.0, 90.0]))
+
+
+def test_a_fit_result_not_written_by_this_hipjax_is_named(tmp_path):
+    import json
+
+    path = tmp_path / "odd.json"
+    path.write_text(json.dumps({"parameter_set_base": "lau2022", "parameters": {},
+                                "spring_law": "nested", "contact": "kelvin_voigt",
+                                "method": "bogus", "run": {"hipjax_version": "9.9.9"}}))
+    with pytest.warns(UserWarning) as said:
+        hipjax.load_parameter_set(str(path))
+    text = " ".join(str(w.message) for w in said)
+    assert "method 'bogus' is none of hipjax fit's" in text
+    assert "written by hipjax 9.9.9, newer than this" in text
