@@ -539,6 +539,9 @@ def test_bayesian_fit_commands(tmp_path, capsys):
         report["parameters"]["stiffness_coefficient_F"], rel=1e-4)
     assert rows["stiffness_coefficient_F"][1] == "kN/m"
     assert report["method"] == "map" and "draws" not in report
+    # no attenuation among the targets: no attenuation scale (its prior's 5.0 was reported)
+    assert "sigma_attenuation" not in report["error_scales"]
+    assert "sigma_model" in report["error_scales"]
     assert report["contact"] == "hunt_crossley"
     assert (tmp_path / "map.parity.png").stat().st_size > 10_000
     # 4 targets for 5 coefficients: not identified. Whether the finite-difference

@@ -68,6 +68,9 @@ def run(args):
         cov = np.atleast_2d(np.cov(draws, rowvar=False))
         lows, highs = np.quantile(draws, [0.025, 0.975], axis=0)
         scales = {k: float(np.median(post.flat(k))) for k in _SCALES if k in post.samples}
+    if not (cal.targets["quantity"] == "attenuation").any():
+        # no attenuation to scale: its scale is its prior's, not a result
+        scales.pop("sigma_attenuation", None)
     fitted_set = bayes.parameter_set_at(cal, theta, f"{base.name}+fit")
     identified, notes = _identified(cal, sd, cov)
     fitted = _native(fitted_set, base, cal)
