@@ -58,8 +58,9 @@ def run(args):
         lows, highs = theta - 1.96 * sd, theta + 1.96 * sd
         post, scales = None, {k: float(values[k]) for k in _SCALES if k in values}
     else:
+        # the sampler's bar on a terminal only (in a log it is hundreds of \r updates)
         post = bayes.sample(cal, chains=args.chains or 4, draws=args.draws or 1000,
-                            warmup=args.warmup or 300, progress=True,
+                            warmup=args.warmup or 300, progress=sys.stderr.isatty(),
                             workers=args.workers or 1,
                             chain_method=args.chain_method or "vectorized")
         draws = bayes.theta_draws(post)
