@@ -565,7 +565,7 @@ def test_lsq_warnings_name_the_targets_by_their_ids():
     from fitting.cli.lsq import _warnings
 
     problem = types.SimpleNamespace(targets=types.SimpleNamespace(peak_N=np.ones(3)),
-                                    unresolved=lambda z: np.array([2], np.int64),
+                                    specs=(), unresolved=lambda z: np.array([2], np.int64),
                                     cases=pd.DataFrame({"case_id": ["drop_a", "drop_b",
                                                                     "drop_c"],
                                                         "study": "s", "height_m": [1, 2, 3]}))
