@@ -51,11 +51,16 @@ def intervals(problem, result, level=0.95):
     return out, cov
 
 
+def repeated_rows(frame, labels):
+    """Per row, whether it repeats an earlier row in every column but the
+    `labels` (its ids, study, provenance)."""
+    return frame.drop(columns=[c for c in labels if c in frame]).astype(str).duplicated() \
+        .to_numpy()
+
+
 def copies(problem):
     """Per case, whether it repeats an earlier case's inputs and target."""
-    cases = problem.cases.drop(columns=[c for c in ("case_id", "study", "target_id")
-                                        if c in problem.cases])
-    return cases.astype(str).duplicated().to_numpy()
+    return repeated_rows(problem.cases, ("case_id", "study", "target_id"))
 
 
 def distinct_cases(problem):

@@ -268,15 +268,11 @@ def to_protectors(frame, *, source="input", default="none"):
     # each distinct name resolved once, the rows taking theirs by code
     per_name = protector.from_names(np.where(names == "custom", protector.NONE, names))
     pads = protector.ProtectorInputs(*(np.asarray(x)[codes] for x in per_name))
-    for column in PAD_COLUMNS:
-        field = column.removeprefix("protector_")
+    for column, own in pad_columns(pads).items():
         values, given = num[column]
         # a catalogue pad's own values are consistent (predict's output read
         # back, as a catalogue floor's); other values would be unused
-        own = np.asarray(getattr(pads, field), float)
-        if field == "plateau_force_N":
-            own = np.where(own == protector.NO_PLATEAU_N, np.nan, own)
-        stray = ~custom & given & ~(np.asarray(pads.present, bool) & (values == own))
+        stray = ~custom & given & ~(values == own)
         if stray.any():
             i = int(np.argmax(stray))
             why = ("it has no pad" if text[i] == protector.NONE else
@@ -296,19 +292,27 @@ def to_protectors(frame, *, source="input", default="none"):
     return pads, text
 
 
-def with_pads(out, pads):
-    """out with every protector_* column of the pad that ran: a padded row's
-    values (a catalogue pad's from data/protector_models.csv, a custom pad's
-    defaults where its row left them empty), empty cells where a row has no
-    pad or its pad no plateau, so that the output reads back as input. New
-    columns go after `protector`."""
+def pad_columns(pads):
+    """{protector_* column: values} of ProtectorInputs as predict's output
+    gives them: a padded row's values, NaN where a row has no pad or its pad
+    no plateau."""
     present = np.asarray(pads.present, bool)
-    at = out.columns.get_loc("protector") + 1
+    out = {}
     for column in PAD_COLUMNS:
         values = np.asarray(getattr(pads, column.removeprefix("protector_")), float)
         if column == "protector_plateau_force_N":
             values = np.where(values == protector.NO_PLATEAU_N, np.nan, values)
-        values = np.where(present, values, np.nan)
+        out[column] = np.where(present, values, np.nan)
+    return out
+
+
+def with_pads(out, pads):
+    """out with every protector_* column of the pad that ran (pad_columns: a
+    catalogue pad's values from data/protector_models.csv, a custom pad's
+    defaults where its row left them empty), so that the output reads back
+    as input. New columns go after `protector`."""
+    at = out.columns.get_loc("protector") + 1
+    for column, values in pad_columns(pads).items():
         if column in out:
             at = out.columns.get_loc(column) + 1
             out[column] = values
@@ -699,15 +703,14 @@ def to_frame(frame, inputs, subjects, floors, flags, params, res, pads=None):
         grads = res.gradients.astype(float)
         names = GRADIENT_COLUMNS + (PAD_COLUMNS if grads.shape[1] > len(GRADIENT_COLUMNS)
                                     else ())
+        # a pad's derivatives where the row has that value (pad_columns)
+        used = {} if pads is None else {k: ~np.isnan(v) for k, v in pad_columns(pads).items()}
         for j, name in enumerate(names):
             column = grads[:, j]
             if name == "floor_stiffness_N_per_m":
                 column = np.where(rigid, np.nan, column)
-            if name in PAD_COLUMNS:
-                used = np.asarray(pads.present, bool)
-                if name == "protector_plateau_force_N":
-                    used &= np.asarray(pads.plateau_force_N) != protector.NO_PLATEAU_N
-                column = np.where(used, column, np.nan)
+            if name in used:
+                column = np.where(used[name], column, np.nan)
             out[f"d_peak_d_{name}"] = column
     out["warnings"] = flags.column(len(out))
     return out

@@ -205,8 +205,9 @@ def changed(params):
     stored set, or its fit result's file): [] for the set itself, None where
     there is none to compare with."""
     try:
-        stored = load(params.fit_file) if params.fit_file else _load_named(params.name)
-    except InputError:
+        stored = _fit_reference(params.fit_file, _mtime(params.fit_file)) if params.fit_file \
+            else _load_named(params.name)
+    except (InputError, OSError):
         return None
 
     def same(a, b):
@@ -221,6 +222,23 @@ def changed(params):
     return [f.name for f in dataclasses.fields(params)
             if f.name not in ("name", "citations", "fit_file", "stored")
             and not same(getattr(params, f.name), getattr(stored, f.name))]
+
+
+def _mtime(path):
+    import os
+
+    return os.stat(path).st_mtime_ns
+
+
+@functools.lru_cache(maxsize=8)
+def _fit_reference(path, mtime_ns):
+    """A fit result's set read once per version of its file (predict labels
+    its output with `label` on every call), its warnings already given."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return from_fit(path)
 
 
 def label(params):

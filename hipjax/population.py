@@ -133,11 +133,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
                     np.mean(res.protector_bottomed_out))
             if pads is not None:
                 # the pad that ran (every subject wears the same), as
-                # predict's protector_* columns give it: no plateau empty
-                for field in _frame.PAD_COLUMNS:
-                    value = float(np.asarray(getattr(pads, field.removeprefix("protector_")))[0])
-                    row[field] = (np.nan if field == "protector_plateau_force_N"
-                                  and value == protector.NO_PLATEAU_N else value)
+                # predict's protector_* columns give it
+                row.update({k: float(v[0]) for k, v in _frame.pad_columns(pads).items()})
             if threshold_N is not None:
                 row[f"fraction_above_{threshold_N:g}_N"] = float(np.mean(p > threshold_N))
             # the model the row ran (a summary read later says which it was)

@@ -23,6 +23,7 @@ import numpy as np
 
 from hipjax import data
 from hipjax.errors import InputError
+from hipjax.params import _range_of as _params_range
 
 DRAW_COLUMNS = ("stiffness_coefficient_F", "stiffness_exponent_F", "stiffness_coefficient_M",
                 "stiffness_exponent_M", "damping_factor", "sigma_model", "tau")
@@ -37,13 +38,11 @@ OPTIONAL_COLUMNS = ("thickness_factor_F", "thickness_factor_M", "densification_f
 # The range every draw must lie in: a fit result's ranges
 # (hipjax.params.RANGES) for the set's own quantities; factors relative to
 # the set's values within 1/100 to 100 times; the error scales non-negative.
-DRAW_RANGES = {"stiffness_coefficient_F": (1e-3, 1e6), "stiffness_coefficient_M": (1e-3, 1e6),
-               "stiffness_exponent_F": (-5.0, 5.0), "stiffness_exponent_M": (-5.0, 5.0),
-               "damping_factor": (1e-2, 1e2), "sigma_model": (0.0, 10.0), "tau": (0.0, 10.0),
-               "thickness_factor_F": (1e-2, 1e2), "thickness_factor_M": (1e-2, 1e2),
-               "densification_factor": (0.0, 1e3), "power_exponent": (1.0, 5.0),
-               "skeletal_stiffness_kN_per_m": (1.0, 1e5),
-               "jackknife_mass_fraction": (0.01, 1.0), "video_fall_velocity_m_s": (0.01, 10.0)}
+DRAW_RANGES = {
+    # (the factors after it replace what a name's prefix would give: damping_*'s)
+    **{k: _params_range(k) for k in DRAW_COLUMNS + OPTIONAL_COLUMNS if _params_range(k)},
+    "damping_factor": (1e-2, 1e2), "sigma_model": (0.0, 10.0), "tau": (0.0, 10.0),
+    "thickness_factor_F": (1e-2, 1e2), "thickness_factor_M": (1e-2, 1e2)}
 QUANTILES = (0.05, 0.5, 0.95)
 # Draws used per prediction (spread evenly over the stored ones): the 5 % and
 # 95 % quantiles of 200 draws move by about 2 % of the interval's width

@@ -104,11 +104,10 @@ def test(pads: _protector.ProtectorInputs, names, rig: Rig | None = None, *, vel
         "peak_reached": res.peak_reached[:n] & res.peak_reached[n:],
     })
     # the pad each row ran, as predict's protector_* columns give it
-    for field in _protector.ProtectorInputs._fields[1:]:
-        value = np.asarray(getattr(pads, field), float)
-        if field == "plateau_force_N":
-            value = np.where(value == _protector.NO_PLATEAU_N, np.nan, value)
-        table[f"protector_{field}"] = value
+    from hipjax.frame import pad_columns
+
+    for column, values in pad_columns(pads).items():
+        table[column] = values
     if not trajectory:
         return table, None
     curves, seen = [], set()

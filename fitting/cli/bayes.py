@@ -22,6 +22,7 @@ from hipjax import io, params as hparams
 from fitting import bayes, experiments
 from fitting import spec as _spec
 from fitting.cli.lsq import _finite, beside, write_results
+from fitting.uncertainty import repeated_rows
 
 # Below these the chains have not mixed or explored enough to trust an
 # interval (the thresholds of Vehtari et al. 2021, doi:10.1214/20-BA1221).
@@ -290,10 +291,8 @@ def _warnings(cal, post, time_to_peak):
     out = []
     # a row given twice (another id, the same inputs and value) is two
     # measurements to the likelihood: said, as lsq says it counts it once
-    labels = [c for c in ("target_id", "case_id", "study", "source", "location", "doi",
-                          "obtained", "note", "id")
-              if c in cal.targets.columns]
-    repeated = cal.targets.drop(columns=labels).astype(str).duplicated().to_numpy()
+    repeated = repeated_rows(cal.targets, ("target_id", "case_id", "study", "source",
+                                           "location", "doi", "obtained", "note", "id"))
     if repeated.any():
         ids = cal.targets["target_id"].iloc[np.flatnonzero(repeated)].tolist()
         out.append(f"target(s) {ids} repeat an earlier row's inputs and measured value: the "

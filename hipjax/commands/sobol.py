@@ -91,9 +91,10 @@ def run(args):
     base.update(_pad(args, dist))
     try:
         with c.printed_warnings():
+            # the set read once: the samples run it, and the output names it
+            model = _params.load(args.parameter_set or _params.DEFAULT_SET)
             table = sobol.peak_force_indices(base, dist, args.base_samples, seed=args.seed,
-                                             parameter_set=args.parameter_set,
-                                             **c.law_options(args))
+                                             parameter_set=model, **c.law_options(args))
     except InputError:
         raise
     except ValueError as err:
@@ -106,7 +107,6 @@ def run(args):
         # the model the samples ran (the set's own law and contact unless overridden)
         from hipjax import options
 
-        model = _params.load(args.parameter_set or _params.DEFAULT_SET)
         law = options.parse(options.SpringLaw, args.spring_law or model.spring_law, "spring_law")
         cont = options.parse(options.Contact, args.contact or model.contact, "contact")
         # every fixed input of the samples, under its own column name
