@@ -27,6 +27,8 @@ class FitResult:
     wall_time_s: float
     message: str = ""
     at_bound: list = dataclasses.field(default_factory=list)  # names that end on a bound
+    # where every start ended (transformed coordinates), in the order of `starts`
+    start_points: list = dataclasses.field(default_factory=list)
 
 
 # A parameter within this share of its (transformed) range of a bound ends on
@@ -127,7 +129,7 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     starts += [rng.uniform(lower, upper) for _ in range(n_starts - 1)]
     t0 = time.perf_counter()
     best = None
-    records = []
+    records, points = [], []
     for k, z in enumerate(starts):
         say(f"\rstart {k + 1}/{len(starts)}  adam {adam_steps}, then lbfgs up to "
             f"{lbfgs_steps} steps", end="")
@@ -143,6 +145,7 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
         value, grad = _value_and_grad(problem, z)
         gnorm = float(jnp.linalg.norm(grad))
         records.append((k, float(value)))
+        points.append(np.clip(np.asarray(z, float), lower, upper))
         say(f"\rstart {k + 1}/{len(starts)}  done       loss {float(value):.4e}  "
             f"|grad| {gnorm:.1e}")
         if best is None or float(value) < best[1]:
@@ -169,4 +172,4 @@ def fit(problem, *, n_starts=4, adam_steps=60, lbfgs_steps=100, learning_rate=0.
     return FitResult(names=list(problem.names), values=values, z=z, loss=value,
                      converged=converged, grad_norm=gnorm, history=history, starts=records,
                      wall_time_s=time.perf_counter() - t0, message=message,
-                     at_bound=at_bound)
+                     at_bound=at_bound, start_points=points)

@@ -26,14 +26,8 @@ def intervals(problem, result, level=0.95):
     q = NormalDist().inv_cdf(0.5 + level / 2)
     z = np.asarray(result.z)
     j = np.asarray(problem.jacobian(z))
-    r = np.asarray(problem.residuals(z))
     w = np.asarray(problem.targets.weight)
-    p = j.shape[1]
-    # A case given twice (the same inputs and target) is one measurement: it
-    # would halve the residual variance of an exact fit, to a zero width.
-    n = distinct_cases(problem)
-    dof = n - p
-    s2 = float(np.sum(w * r**2) / dof) if dof > 0 else np.nan
+    s2 = residual_variance(problem, z)
     jw = j * np.sqrt(w)[:, None]
     info = jw.T @ jw
     free = null_loads(info) > NULL_LOAD
@@ -49,6 +43,46 @@ def intervals(problem, result, level=0.95):
             lo, hi = max(lo, float(problem.lower[i])), min(hi, float(problem.upper[i]))
         out[s.name] = (float(s.from_z(lo)), float(s.from_z(hi)))
     return out, cov
+
+
+def residual_variance(problem, z):
+    """s^2 = sum w r^2 / (n - p) at z, n the distinct cases (a case given
+    twice, the same inputs and target, is one measurement: it would halve the
+    residual variance of an exact fit, to a zero width); NaN when n <= p."""
+    r = np.asarray(problem.residuals(z))
+    w = np.asarray(problem.targets.weight)
+    dof = distinct_cases(problem) - len(problem.specs)
+    return float(np.sum(w * r**2) / dof) if dof > 0 else np.nan
+
+
+def other_minima(problem, result, ci, level=0.95):
+    """Warnings for starts that ended as well as the best one, within what
+    the intervals' own level admits (a loss at most q^2 s^2 / 2 above the
+    best: the loss is half the weighted sum of squares, q the normal
+    quantile), at a point outside the best's intervals: the data then hold
+    more than one minimum, and intervals from the curvature at one of them
+    understate the uncertainty."""
+    s2 = residual_variance(problem, result.z)
+    if not np.isfinite(s2):
+        return []
+    q = NormalDist().inv_cdf(0.5 + level / 2)
+    admitted = 0.5 * q**2 * s2
+    notes = []
+    for (k, loss), z in zip(result.starts, result.start_points):
+        if not loss - result.loss <= admitted:
+            continue
+        values = dict(zip(problem.names, map(float, problem.values(z))))
+        outside = [n for n in problem.names if n in ci
+                   and not ci[n][0] <= values[n] <= ci[n][1]]
+        if outside:
+            shown = ", ".join(f"{n} {values[n]:.4g} (fitted {result.values[n]:.4g})"
+                              for n in outside)
+            notes.append(f"start {k + 1} ended at another minimum as good as the fit's "
+                         f"(loss {loss:.4g} against {result.loss:.4g}), outside its "
+                         f"{100 * level:.0f} % intervals: {shown}; the data do not pick "
+                         "one, and the intervals, from the curvature at one minimum, are "
+                         "too narrow")
+    return notes
 
 
 def repeated_rows(frame, labels):
@@ -122,6 +156,7 @@ def identification(problem, result, ci):
         names = [problem.specs[i].name for i in np.flatnonzero(loads > NULL_LOAD)]
         notes.append(f"the information matrix is rank deficient: the data fix combinations "
                      f"of the parameters, not each of {names}")
+    notes += other_minima(problem, result, ci)
     return not notes, notes
 
 

@@ -50,6 +50,8 @@ def test_noise_free_recovery():
     problem = make_problem(cases, truth_peaks(cases), [1935.6, -1.4, 700.0])
     result = fit(problem, n_starts=1, lbfgs_steps=60, progress=False)
     assert result.converged
+    # where each start ended, for the check for other minima
+    assert len(result.start_points) == 1 and np.allclose(result.start_points[0], result.z)
     # Noise-free: residuals at round-off of the simulator (1e-12), well below
     # any fit tolerance; 1e-6 allows for the optimiser's stopping point.
     assert np.max(np.abs(np.asarray(problem.residuals(result.z)))) < 1e-6
@@ -574,6 +576,49 @@ def test_lsq_warnings_name_the_targets_by_their_ids():
     assert any("['drop_a', 'drop_c']" in w and "instant of contact" in w for w in out)
     assert any("['drop_c']" in w and "finer time step" in w for w in out)
     assert not any("np." in w or "int64" in w for w in out)
+
+
+def test_a_second_minimum_as_good_as_the_fit_s_unidentifies_it():
+    # A start that ends as well as the best one, at a point outside the best's
+    # 95 % intervals, is a second minimum the data cannot tell from the first.
+    # Residuals z^2 - a_i have minima at z = +1 and -1 with the same loss;
+    # s^2 = sum r^2 / (4 - 1) = 0.025 / 3, and the intervals admit a loss up
+    # to 1.96^2 s^2 / 2 = 0.0160 above the best (by hand, not from the code).
+    import types
+
+    from fitting.optimize import FitResult
+    from fitting.uncertainty import identification
+
+    a = np.array([0.9, 1.1, 0.95, 1.05])
+    spec = types.SimpleNamespace(name="k", transform="identity", lower=-2.0, upper=2.0,
+                                 from_z=lambda z: z)
+    problem = types.SimpleNamespace(
+        specs=(spec,), names=["k"], values=lambda z: np.asarray(z, float),
+        lower=np.array([-2.0]), upper=np.array([2.0]),
+        residuals=lambda z: np.asarray(z, float)[0] ** 2 - a,
+        jacobian=lambda z: np.full((4, 1), 2.0 * np.asarray(z, float)[0]),
+        targets=types.SimpleNamespace(weight=np.ones(4)),
+        cases=pd.DataFrame({"case_id": list("abcd"), "study": "s", "a": a}))
+    best = 0.5 * np.sum((1 - a) ** 2)  # 0.0125
+
+    def result(*others):
+        starts = [(0, best)] + [(k + 1, loss) for k, (loss, _) in enumerate(others)]
+        points = [np.array([1.0])] + [np.array([z]) for _, z in others]
+        return FitResult(names=["k"], values={"k": 1.0}, z=np.array([1.0]), loss=best,
+                         converged=True, grad_norm=0.0, history=[], starts=starts,
+                         wall_time_s=0.0, start_points=points)
+
+    ci, _ = intervals(problem, result())
+    assert ci["k"][0] == pytest.approx(1 - 1.96 * np.sqrt(0.025 / 3 / 16), rel=1e-3)
+    assert identification(problem, result(), ci) == (True, [])
+    # the same minimum reached twice is one minimum
+    assert identification(problem, result((best, 1.0 + 1e-4)), ci)[0]
+    identified, notes = identification(problem, result((best, -1.0)), ci)
+    assert not identified and len(notes) == 1
+    assert "start 2 ended at another minimum" in notes[0] and "k -1 (fitted 1)" in notes[0]
+    # a loss just within, and just past, what the intervals admit
+    assert not identification(problem, result((best + 0.0159, -1.0)), ci)[0]
+    assert identification(problem, result((best + 0.0161, -1.0)), ci)[0]
 
 
 def test_a_fit_started_from_a_fit_result_is_a_parameter_set_on_its_own(tmp_path):
