@@ -167,6 +167,51 @@ class Calibration:
         return tuple(out)
 
 
+# How data/parameter_sets.csv marks a set that hipjax fitted to data.
+FITTED_BY_HIPJAX = ("fitted", "recovered-by-fit")
+
+
+def reused_targets(parameter_set, targets):
+    """A warning (or None) where the priors would be centred on a set that was
+    itself fitted to data (a fit result, or a stored set hipjax fitted): the
+    targets it was fitted to count twice, and the posterior is too narrow.
+    Names how many of `targets` (by target_id) were among its data, where
+    that is known: a fit result's residuals, or data/calibration_targets.csv
+    for the stored sets fitted to it."""
+    import json
+
+    from hipjax import data
+
+    params = hipjax.load_parameter_set(parameter_set) if isinstance(parameter_set, str) \
+        else parameter_set
+    ids = set(pd.Series(targets["target_id"]).astype(str))
+    if params.fit_file:
+        try:
+            rows = json.loads(open(params.fit_file).read()).get("residuals", [])
+            fitted_on = {str(r["target_id"]) for r in rows if "target_id" in r}
+        except (OSError, ValueError, TypeError, AttributeError):
+            fitted_on = set()
+        what = f"the fit result {params.fit_file}"
+    else:
+        sets = data.load_parameter_sets().set_index("parameter_set")
+        if params.stored_name not in sets.index or \
+                sets.loc[params.stored_name, "obtained"] not in FITTED_BY_HIPJAX:
+            return None
+        row = sets.loc[params.stored_name]
+        source = str(row["source"])
+        fitted_on = (set(data.load_calibration_targets()["target_id"].astype(str))
+                     if "calibration_targets.csv" in source + str(row["description"])
+                     else set())
+        what = f"the set {params.stored_name}, which hipjax fitted ({source})"
+    shared = sorted(ids & fitted_on)
+    count = (f"{len(shared)} of these {len(ids)} targets were among its data "
+             f"({shared[:5]}{'...' if len(shared) > 5 else ''})" if shared else
+             "where these targets were among its data")
+    return (f"the priors are centred on {what}: {count}, they count twice and the "
+            "posterior is too narrow; centre them on a set not fitted to these data "
+            "(the default, lau2022, holds the paper's regressions)")
+
+
 def prepare(targets, parameter_set="lau2022", *, dt=None, contact=None,
             fine_relax=FINE_RELAX, law=None, inputs=False, body_relax=BODY_RELAX):
     """A Calibration of a targets frame (data/calibration_targets.csv's schema),

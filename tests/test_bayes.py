@@ -387,3 +387,26 @@ def test_a_measurements_file_s_bad_row_is_named_by_the_file_and_row(tmp_path):
 
     with pytest.raises(hipjax.InputError, match=r"m.csv, row 2, column 'height_m'"):
         bayes.prepare(experiments.read(str(path)))
+
+
+def test_priors_centred_on_a_set_fitted_to_the_same_targets_are_warned(tmp_path):
+    # Priors centred on a set fitted to these targets count them twice. The
+    # shipped sets fitted to data/calibration_targets.csv, a fit result (by
+    # its residuals' target ids) and a set hipjax fitted elsewhere are named;
+    # the paper's set is not.
+    targets = data.load_calibration_targets()
+    two = targets.iloc[:2]
+    assert bayes.reused_targets("lau2022", targets) is None
+    said = bayes.reused_targets("hipjax-calibrated", two)
+    assert f"2 of these 2 targets were among its data ({sorted(two.target_id)})" in said
+    assert "hipjax-calibrated" in said and "lau2022" in said
+    assert "where these targets were among its data" in \
+        bayes.reused_targets("hipjax-experiments", two)
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"parameter_set_base": "lau2022", "method": "map",
+                               "spring_law": "nested", "contact": "kelvin_voigt",
+                               "parameters": {},
+                               "residuals": [{"target_id": targets.target_id[1]},
+                                             {"target_id": "elsewhere"}]}))
+    said = bayes.reused_targets(str(fit), two)
+    assert f"1 of these 2 targets were among its data (['{targets.target_id[1]}'])" in said

@@ -557,9 +557,14 @@ def test_bayesian_fit_commands(tmp_path, capsys):
     assert "physical coefficients for 4 targets" in " ".join(report["warnings"])
     assert cli.main(["fit", "--method", "nuts", "--contact", "hunt_crossley", "--input",
                      str(src), "--chains", "2", "--draws", "20", "--warmup", "20",
-                     "--workers", "1", "--output", str(fit_nuts)]) == 0
+                     "--workers", "1", "--parameter-set", str(fit_map),
+                     "--output", str(fit_nuts)]) == 0
     report = json.loads(fit_nuts.read_text())
     assert len(report["draws"]["tau"]) == 40
+    # its priors centred on the MAP fit of the same four targets: said
+    assert any(w.startswith(f"the priors are centred on the fit result {fit_map.resolve()}: "
+                            "4 of these 4 targets were among its data") for w in
+               report["warnings"])
     assert report["contact"] == "hunt_crossley"
     assert hipjax.load_parameter_set(str(fit_nuts)).contact == "hunt_crossley"
     assert {"max_r_hat", "divergences", "min_ess"} <= set(report["diagnostics"])

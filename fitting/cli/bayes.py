@@ -96,7 +96,9 @@ def run(args):
               ([f"effective sample size below {MIN_ESS} for {len(low)}"] if low else [])
         print(f"converged: {converged}" +
               ("" if converged else f" ({'; '.join(why)}: the warnings name them)"))
-    warnings_ = notes + _warnings(cal, post, np.asarray(bayes.simulate(cal, theta)[2]))
+    reused = bayes.reused_targets(base, cal.targets)
+    warnings_ = notes + _warnings(cal, post, np.asarray(bayes.simulate(cal, theta)[2])) + \
+        ([reused] if reused else [])
     for text in warnings_:
         print(f"warning: {text}", file=sys.stderr)
     pred = np.asarray(bayes.predict(cal, theta))
