@@ -24,6 +24,9 @@ from hipjax import frame as _frame
 from hipjax import params as _params
 from hipjax.subjects import Subjects, resolve
 
+# Heights (mean, SD) and masses: the CDC means of Lau et al. 2022 Table 3's
+# Cases 1 (1.757 m, 88.8 kg; 1.616 m, 76.4 kg); the SDs and BMI_LOG_SD, the
+# spread of BMI on a log scale, are assumptions, as are the clips.
 DEFAULT_COHORT = {
     "M": {"height_m": (1.757, 0.07), "mass_kg": 88.8},
     "F": {"height_m": (1.616, 0.065), "mass_kg": 76.4},
@@ -34,7 +37,13 @@ BMI_CLIP = (15.0, 50.0)
 
 def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
     """A DataFrame of n subjects (sex, height_m, mass_kg, fall); n a whole
-    number >= 0, male_fraction in [0, 1]."""
+    number >= 0, male_fraction in [0, 1].
+
+    Per sex (spec, default DEFAULT_COHORT): height normal (mean, SD), clipped
+    to 1.3-2.1 m; BMI log-normal around the spec's mass over its mean height
+    squared (SD BMI_LOG_SD on the log scale), clipped to BMI_CLIP (15-50: at
+    the default spec about 1.3 in 1,000 of each sex lie at exactly 50 and 1.3
+    in 10,000 at 15); mass = BMI height^2."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ValueError(f"n {n!r} must be a whole number >= 0 (the cohort's size)")
     if not 0 <= male_fraction <= 1:
