@@ -216,18 +216,20 @@ def test_sensitivity_carries_each_row_s_warnings_as_predict_gives_them(tmp_path,
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         want = hipjax.predict(frame).warnings
-        table = sensitivity.local(frame)
     assert "fast mode not resolved" in want[0] and "peak not confirmed" in want[1]
     assert want[2] == ""
+    # (sensitivity.local's table, as the command writes it: one run of the
+    # three rows, whose unresolved floor runs to the step budget, serves both)
+    src, out = tmp_path / "subjects.csv", tmp_path / "elasticities.csv"
+    frame.to_csv(src, index=False)
+    capsys.readouterr()
+    assert cli.main(["sensitivity", "--input", str(src), "--output", str(out)]) == 0
+    err = capsys.readouterr().err
+    table = pd.read_csv(out, keep_default_na=False)
     for row in (1, 2, 3):
         assert set(table[table.row == row].warnings) == {want[row - 1]}
         # the user's label stays beside the row it names
         assert set(table[table.row == row].subject_id) == {frame.subject_id[row - 1]}
-    src = tmp_path / "subjects.csv"
-    frame.to_csv(src, index=False)
-    capsys.readouterr()
-    assert cli.main(["sensitivity", "--input", str(src)]) == 0
-    err = capsys.readouterr().err
     assert "warning: row 1: fast mode not resolved" in err
     assert "warning: row 2: peak not confirmed" in err and "row 3:" not in err
 
