@@ -33,7 +33,7 @@ def table3(parameter_set=None):
         "experiment_low_N": t3.experiment_low_N, "experiment_high_N": t3.experiment_high_N,
         "paper_model_peak_N": t3.paper_model_peak_N, "hipjax_peak_N": out.peak_force_N,
         "damping_N_s_per_m": out.tissue_damping_N_s_per_m, "damping_class": out.damping_class,
-        "peak_reached": out.peak_reached})
+        "peak_reached": out.peak_reached, "warnings": out.warnings})
     rows["hipjax_vs_paper_pct"] = 100 * (rows.hipjax_peak_N / rows.paper_model_peak_N - 1)
     rows["paper_vs_experiment_pct"] = error_vs_experiment(rows, rows.paper_model_peak_N)
     rows["hipjax_vs_experiment_pct"] = error_vs_experiment(rows, rows.hipjax_peak_N)
@@ -154,11 +154,13 @@ that hipjax **recovered** by fitting the paper's own Table 3 model column
 
 {_markdown(t3, t3_cols)}
 hipjax vs the paper's model: max |error| {s['table3_max_abs_vs_paper_pct']:.2f} %,
-median {s['table3_median_abs_vs_paper_pct']:.2f} % (target: max 5 %, median 1 %).
-Against the experiments, hipjax's median |error| is
+median {s['table3_median_abs_vs_paper_pct']:.2f} % (target: max 5 %, median 1 %;
+{_verdict(s)}).
+{_alone(t3)}Against the experiments, hipjax's median |error| is
 {s['table3_median_abs_vs_experiment_pct']:.1f} % and the paper's
 {s['paper_median_abs_vs_experiment_pct']:.1f} % (a range target counts 0 inside it).
 
+{_flagged(t3)}
 ![parity](parity.png)
 
 ## Table 4: attenuation on foam floors, Case 3 subject
@@ -177,6 +179,40 @@ Closest: scheme {best.scheme}, dt {best.dt_s:g} s, floor mass x{best.floor_mass_
 
 ![figure 3](figure3.png)
 """
+
+
+def _verdict(s):
+    """Whether the Table 3 targets (max 5 %, median 1 %) are met, and by how much not."""
+    parts = []
+    for what, value, target in (("max", s["table3_max_abs_vs_paper_pct"], 5.0),
+                                ("median", s["table3_median_abs_vs_paper_pct"], 1.0)):
+        parts.append(f"{what} met" if value <= target else
+                     f"{what} missed by {value - target:.2f} points")
+    return ", ".join(parts)
+
+
+def _alone(t3):
+    """The cases whose damping class holds no other case: the recovered
+    damping was fitted to them alone, so they match the paper by construction."""
+    counts = t3.damping_class.value_counts()
+    alone = [f"{c} ({k})" for c, k in zip(t3.case, t3.damping_class) if counts[k] == 1]
+    if not alone:
+        return ""
+    return (f"Cases alone in their damping class, {', '.join(alone)}, match the paper by "
+            "construction (the recovered damping of that class was fitted to them alone): "
+            f"{len(t3) - len(alone)} rows test the {counts.size - len(alone)} other classes' "
+            "dampings.\n")
+
+
+def _flagged(t3):
+    """The Table 3 rows hipjax predict flags, with its warnings (docs/limits.md)."""
+    rows = [(c, w) for c, w in zip(t3.case, t3.warnings) if w]
+    if not rows:
+        return ""
+    lines = "".join(f"- case {c}: {w}\n" for c, w in rows)
+    return (f"\n{len(rows)} of the {len(t3)} rows are ones `hipjax predict` flags (the "
+            "paper's inputs take these subjects past what the model vouches for; the "
+            "numbers are the model's, as the paper's are; docs/limits.md):\n\n" + lines)
 
 
 def _provenance():
@@ -232,6 +268,9 @@ def main(out_dir="reproduce_out", as_json=False, parameter_set=None):
     io.write_text(report(t3, t4, variants, s, out), out / "report.md")
     _say(f"wrote {out}/report.md, table3.csv, table4.csv, figure3.png, parity.png, "
          f"attenuation.png in {time.perf_counter() - t0:.1f} s")
+    for case, text in zip(t3.case, t3.warnings):
+        if text:
+            _say(f"warning: Table 3 case {case}: {text}")
     if as_json:
         def records(frame):
             return json.loads(frame.to_json(orient="records"))

@@ -5,8 +5,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 import pytest
 
+import hipjax
 from hipjax import data, reproduce
 
 
@@ -55,3 +57,23 @@ def test_cli_writes_report_figures_and_json(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "![figure 3](figure3.png)" in report and "Table 4" in report
     assert "[1/4]" in r.stderr  # progress is shown
+    # The rows predict flags (Table 3 case 4g: BMI 14.8, its tissue compressed
+    # to twice its thickness) were reported without a word; their warnings
+    # are now predict's own, in the table, the report and on stderr.
+    t3 = data.load_table3()
+    want = hipjax.predict(t3[reproduce.TABLE3_INPUTS]).warnings.tolist()
+    assert [e["warnings"] for e in out["table3"]] == want
+    flagged = [(c, w) for c, w in zip(t3.case_id, want) if w]
+    assert len(flagged) >= 1 and "exceeds the tissue thickness" in dict(flagged)["4g"]
+    for case, text in flagged:
+        assert f"- case {case}: {text}" in report
+        assert f"warning: Table 3 case {case}: {text}" in r.stderr
+    # whether the targets are met is said, and which cases match by construction
+    # (the only case of their damping class, which was fitted to them alone)
+    assert "max missed by" in report or "max met" in report
+    cases = pd.DataFrame({"case": t3.case_id, "damping_class": [
+        e["damping_class"] for e in out["table3"]]})
+    alone = cases.groupby("damping_class").filter(lambda g: len(g) == 1)
+    assert len(alone) >= 1
+    for case, cls in zip(alone.case, alone.damping_class):
+        assert f"{case} ({cls})" in report.split("by construction")[0]
