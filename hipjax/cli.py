@@ -189,6 +189,14 @@ def _check_outputs(args):
     if str(getattr(args, "parameter_set", None) or "").lower().endswith(".json"):
         inputs.append(("--parameter-set", args.parameter_set))
     outputs = []
+    for name in ("output", "curves", "plot", "risk_plot", "out", "template"):
+        path = getattr(args, name, None)
+        if path is not None and not str(path).strip():
+            # (an unset shell variable: `--output "$OUT"` would write nothing, or
+            # for reproduce's folder, the current one)
+            shown = "--output" if name == "out" else c.flag(name)
+            raise c.InputError(f"{shown}: an empty path; give a file name (or leave "
+                               f"{shown} out)")
     for name in ("output", "curves", "plot", "risk_plot"):
         path = getattr(args, name, None)
         if not path:

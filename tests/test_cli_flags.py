@@ -191,6 +191,15 @@ def test_inputs_that_would_be_ignored_or_overwritten_are_refused(tmp_path, capsy
     assert beside.read_text() == cohort.read_text()
     assert not any((tmp_path / n).exists() for n in ("x.csv", "x.json", "c.png", "t.csv",
                                                      "d.csv", "f.csv", "f.json"))
+    # An empty path (`--output "$OUT"` with OUT unset) ran and wrote nothing,
+    # and reproduce wrote into the current folder.
+    for argv, shown in ((subject + ("--output", ""), "--output"),
+                        (subject + ("--curves", " "), "--curves"),
+                        (subject + ("--plot", ""), "--plot"),
+                        (("reproduce", "--output", ""), "--output"),
+                        (("population", "--subjects", "4", "--risk-plot", ""), "--risk-plot"),
+                        (("fit", "--template", ""), "--template")):
+        assert f"{shown}: an empty path" in refused(capsys, *argv)
 
 
 def test_a_parameter_set_whose_law_leaves_the_stiffness_range_is_refused(tmp_path, capsys):
