@@ -11,6 +11,7 @@ import pytest
 
 import hipjax
 from hipjax import cli, runner, population
+from hipjax.commands import predict as predict_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -158,6 +159,15 @@ def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys
                                rtol=0, atol=1e-15)
     assert (c.protector_compression_m[c.row != 2] == 0).all()
     assert (c.protector_compression_m[c.row == 2] > 0).any()
+    # the console table names each row's pad (a padded row looked like a bare one)
+    code, printed, _ = call(capsys, "predict", "--input", str(src))
+    rows = printed.splitlines()
+    assert "protector" in rows[0].split() and "Hipsaver" in rows[3] and "none" in rows[1]
+    # a plot of fewer rows than the table says so
+    monkeypatch.setattr(predict_command, "PLOT_ROWS", 2)
+    code, _, err = call(capsys, "predict", "--input", str(src), "--plot", str(png))
+    assert code == 0 and f"wrote the curves of the first 2 of 3 rows (--curves writes all) " \
+        f"to {png}" in err
     for r, g in c.groupby("row"):
         # One sample per step of the batch (finer rows strided to it).
         dt = g.time_s.iloc[1]
@@ -597,6 +607,23 @@ def test_one_subject_console_names_the_sets_law_and_contact(capsys):
              for line in out.splitlines() if ":" in line}
     assert lines["tissue law"] == "series"
     assert lines["tissue damping law"] == "hunt_crossley"
+    # a standing fall compresses this woman's tissue to its whole thickness
+    # (the series law's wall), and the line says so; a 5 cm drop does not
+    assert lines["of it the tissue"] == lines["tissue thickness"] + \
+        " (all of it: the skeleton's spring takes the rest)"
+    code, out, _ = call(capsys, "predict", "--sex", "F", "--height-m", "1.62", "--mass-kg",
+                        "60", "--parameter-set", "hipjax-calibrated", "--fall", "pointmass",
+                        "--drop-height-m", "0.05")
+    tissue_line = next(line for line in out.splitlines() if "of it the tissue" in line)
+    assert tissue_line.endswith(" mm") and "all of it" not in tissue_line
+    # a small fracture probability keeps two digits (it printed 0.000 for 9.6e-05)
+    code, out, _ = call(capsys, "predict", "--sex", "F", "--height-m", "1.70", "--mass-kg",
+                        "59.6", "--fall", "pointmass", "--drop-height-m", "0.02")
+    printed = float(next(line for line in out.splitlines()
+                         if "fracture prob." in line).split(":")[1])
+    want = hipjax.predict({"sex": "F", "height_m": 1.70, "mass_kg": 59.6, "fall": "pointmass",
+                           "drop_height_m": 0.02}).fracture_probability[0]
+    assert want < 1e-3 and printed == pytest.approx(want, rel=0.05)
     code, out, _ = call(capsys, "predict", "--sex", "F", "--height-m", "1.62", "--mass-kg", "60")
     assert "tissue damping law: kelvin_voigt" in out
 

@@ -323,11 +323,11 @@ def write_json(obj, path):
     io.announce(path)
 
 
-def save_plot(fig, path):
+def save_plot(fig, path, what=None):
     from hipjax import io, plots
 
     plots.save(fig, path)
-    io.announce(path)
+    io.announce(path, what)
 
 
 def read_input(path):

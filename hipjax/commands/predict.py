@@ -75,7 +75,7 @@ SUMMARY = [("peak_force_N", "peak hip force", "N", 1.0, "{:.1f}"),
            ("tissue_thickness_m", "tissue thickness", "mm", 1e3, "{:.2f}"),
            ("tissue_damping_N_s_per_m", "tissue damping", "N s/m", 1.0, "{:.1f}"),
            ("factor_of_risk", "factor of risk", "", 1.0, "{:.2f}"),
-           ("fracture_probability", "fracture prob.", "", 1.0, "{:.3f}")]
+           ("fracture_probability", "fracture prob.", "", 1.0, "{:.2g}")]
 MAX_ROW_WARNINGS = 10  # per-row warnings printed; the output's column has them all
 # --curves writes every time step of every row: at the default step about a
 # third of a megabyte of CSV per subject (2,000-4,000 lines, to twice the
@@ -215,7 +215,14 @@ def run(args):
         _one(out.iloc[0], args, out.columns)
     else:
         # The same units as the one-subject view; the output file keeps SI.
-        view = out[["sex", "height_m", "mass_kg", "floor", "peak_force_N"]].copy()
+        shown = ["sex", "height_m", "mass_kg", "floor", "peak_force_N"]
+        # a padded row and a bare one look alike without the pad's name; the
+        # user's label links a printed row to its input row
+        if "protector" in out and (out.protector.astype(str) != "none").any():
+            shown.insert(4, "protector")
+        if "subject_id" in out:
+            shown.insert(0, "subject_id")
+        view = out[shown].copy()
         if args.uncertainty:
             view["q05_N"], view["q95_N"] = out.peak_force_q05_N, out.peak_force_q95_N
         view["time_to_peak_ms"] = 1e3 * out.time_to_peak_s
@@ -245,16 +252,24 @@ def _plot(frame, out, run_options, path, curves=None):
              for i in range(len(first))]
     # the legend gives the table's peak (the curve is sampled at the base step,
     # a row may have run finer)
+    drawn = curves.row.nunique()
     c.save_plot(plots.force_time([(label[i], g.time_s, g.force_N,
                                    (out.time_to_peak_s.iloc[i], out.peak_force_N.iloc[i]))
-                                  for i, g in curves.groupby("row")]), path)
+                                  for i, g in curves.groupby("row")]), path,
+                None if drawn == len(out) else
+                f"the curves of the first {drawn} of {len(out)} rows (--curves writes all)")
 
 
 def _one(r, args, columns):
     for column, label, unit, scale, fmt in SUMMARY:
         if column not in columns:  # the tissue's share: the series law only
             continue
-        print(f"{label:>18s}: {fmt.format(r[column] * scale)} {unit}".rstrip())
+        line = f"{label:>18s}: {fmt.format(r[column] * scale)} {unit}".rstrip()
+        if column == "max_tissue_compression_m" and \
+                r[column] >= r.tissue_thickness_m * (1 - 1e-9):
+            # the series law's tissue stops at its thickness: the bone's contact
+            line += " (all of it: the skeleton's spring takes the rest)"
+        print(line)
     print(f"{'peak reached':>18s}: {bool(r.peak_reached)}")
     if args.uncertainty:
         print(f"{'90 % predictive':>18s}: {r.peak_force_q05_N:.1f} - "
