@@ -133,6 +133,32 @@ def _catalogue(path):
             for name, rows in table.groupby("protector", sort=False)}
 
 
+def ranking_caveat(names, path=None, fit_path=None):
+    """A note for a comparison of two or more catalogue pads (None for fewer):
+    which of their properties differ (the rest they share), and how far the
+    pads' fit misses the measured attenuations it held out
+    (data/protector_fit.csv), so that their order is read as the fit's."""
+    from hipjax import data
+
+    known = catalogue(path)
+    canonical = {k.lower(): k for k in known}
+    shown = list(dict.fromkeys(canonical[n.lower()] for n in names
+                               if str(n).lower() in canonical))
+    if len(shown) < 2:
+        return None
+    fields = sorted({f for name in shown for f in known[name]})
+    differ = [f for f in fields if len({known[name].get(f) for name in shown}) > 1]
+    fit = data.load_protector_fit(fit_path)
+    fit = fit[fit.protector.isin(shown)]
+    miss = (fit.held_out_percent - fit.attenuation_percent).abs().max() if len(fit) else None
+    held = "" if miss is None or not np.isfinite(miss) else (
+        f"; held out, the fit misses a measured attenuation by up to {miss:.1f} points "
+        "(data/protector_fit.csv)")
+    return (f"the catalogue's pads {shown} differ only in {differ or 'nothing'} (the rest "
+            f"shared or assumed: data/protector_models.csv){held}: their order is the fitted "
+            "model's, not a measured ranking (docs/protectors.md)")
+
+
 def rows(n, **fields) -> ProtectorInputs:
     """n rows with a protector, traceable (fields may be JAX values: scalars,
     broadcast, or arrays of n); a field not given takes CUSTOM_DEFAULTS, then

@@ -491,11 +491,16 @@ def test_rig_and_protector_commands(tmp_path, capsys):
     assert (table.attenuation_percent > 0).all() and png.stat().st_size > 1000
     assert (table.rig_damping_N_s_per_m == 0).all()
     # a protector named twice is tested once; the rig's damping is in the table
+    assert "note:" not in err  # one catalogue pad: no ranking to qualify
     code, _, err = call(capsys, "rig", "--protector", "hipsaver", "--protector", "Hipsaver",
-                        "--rig-damping-N-s-per-m", "800", "--output", str(out))
+                        "--protector", "Safehip Classic", "--rig-damping-N-s-per-m", "800",
+                        "--output", str(out))
     assert code == 0, err
     again = pd.read_csv(out)
-    assert list(again.protector) == ["Hipsaver"] and list(again.rig_damping_N_s_per_m) == [800]
+    assert list(again.protector) == ["Hipsaver", "Safehip Classic"]
+    assert list(again.rig_damping_N_s_per_m) == [800, 800]
+    # two catalogue pads ranked: what sets them apart is said (protectors' data tests)
+    assert "note: the catalogue's pads ['Hipsaver', 'Safehip Classic'] differ only in" in err
     with pytest.raises(SystemExit) as refused:  # argparse's, naming the flag
         cli.main(["rig", "--protector", "Safehip Sofft"])
     assert refused.value.code == 2

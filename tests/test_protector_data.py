@@ -167,3 +167,26 @@ def test_shipped_protectors_reproduce_their_fit_table():
     for i, r in enumerate(fit.itertuples()):
         assert mean[i] == pytest.approx(r.planned_percent, abs=0.05), r.row_id
         assert abs(mean[i] - r.attenuation_percent) < 8.0, r.row_id
+
+
+def test_a_ranking_of_catalogue_pads_says_what_sets_them_apart():
+    # rig and population ranked the three products to 0.1 % with no word that
+    # they share every property but a fitted one. The reference is the data
+    # files themselves, read here with pandas.
+    from hipjax import protector
+
+    models = data.load_protector_models()
+    names = ["Safehip Soft", "Hipsaver"]
+    wide = models[models.protector.isin(names)].pivot(index="parameter", columns="protector",
+                                                      values="value")
+    differ = sorted(wide.index[wide.nunique(axis=1) > 1])
+    assert differ == ["load_share"]  # what the shipped fit frees per product
+    fit = data.load_protector_fit()
+    fit = fit[fit.protector.isin(names)]
+    miss = (fit.held_out_percent - fit.attenuation_percent).abs().max()
+    said = protector.ranking_caveat(["none", "hipsaver", "Safehip Soft"])
+    assert said.startswith(f"the catalogue's pads {['Hipsaver', 'Safehip Soft']} differ only "
+                           f"in {differ}")
+    assert f"misses a measured attenuation by up to {miss:.1f} points" in said
+    assert protector.ranking_caveat(["Hipsaver", "none"]) is None
+    assert protector.ranking_caveat(["Hipsaver", "HIPSAVER"]) is None

@@ -278,6 +278,12 @@ def warn(text):
     print(f"warning: {text}", file=sys.stderr)
 
 
+def note(text):
+    """A caveat of a result that is right as computed (not a warning)."""
+    if text:
+        print(f"note: {text}", file=sys.stderr)
+
+
 def print_table(frame, args, text=None):
     """The table as JSON records with --json, else as text."""
     if getattr(args, "json", False):

@@ -141,6 +141,9 @@ def run(args):
     shown = summary.drop(columns=[col for col in _frame.PAD_COLUMNS if col in summary])
     c.print_table(summary, args, shown.to_string(
         index=False, formatters=forces, float_format="{:.3f}".format))
+    from hipjax import protector
+
+    c.note(protector.ranking_caveat([p for p in protectors if isinstance(p, str)]))
     if args.output:
         c.write_csv(summary.assign(**cohort_record(args, fall)), args.output)
     if args.plot:

@@ -52,7 +52,7 @@ def _pads(args):
 
 
 def run(args):
-    from hipjax import plots, rig
+    from hipjax import plots, protector, rig
 
     pads, names = _pads(args)
     base = rig.consensus()
@@ -71,6 +71,7 @@ def run(args):
     c.print_table(table, args, view.to_string(
         index=False, float_format=lambda v: f"{v:.1f}",
         formatters={"max_protector_compression_m": lambda v: f"{v:.4f}"}))
+    c.note(protector.ranking_caveat(names))
     for row in table.itertuples():
         if row.protector_bottomed_out:
             c.warn(f"{row.protector}: the pad bottomed out (past the range of its law; the "
