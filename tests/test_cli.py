@@ -692,3 +692,9 @@ def test_protector_design_says_when_its_steps_ran_out(capsys):
     assert code == 0, err
     assert "converged: False" in out
     assert "not converged after 2 steps" in err and "give more --steps" in err
+    assert "note:" not in err
+    # a design on the box's thickest, stiffest corner says the bounds decide it
+    code, out, err = call(capsys, "protector-design", "--subjects", "4", "--steps", "2",
+                          "--min-thickness-m", "0.0199", "--min-stiffness-N-per-m", "1.99e6")
+    assert code == 0 and "on bounds: max thickness, max stiffness" in out
+    assert "note: the design sits on the box's thickest, stiffest corner" in err

@@ -123,6 +123,11 @@ def run(args):
               + (f"\ngrid best: {1e3 * r['grid_best']['thickness_m']:.3g} mm, "
                  f"{r['grid_best']['stiffness_N_per_m'] / 1e3:.4g} kN/m, "
                  f"{r['grid_best']['objective']:.4f}" if "grid_best" in r else ""))
+    if {"max thickness", "max stiffness"} <= set(r["on_bound"]):
+        c.note("the design sits on the box's thickest, stiffest corner: under the pad's "
+               "plateau and its load share (force diverted past the trochanter while the pad "
+               "is uncrushed, an assumed form with a fitted share) the thickest, stiffest pad "
+               "wins, so the bounds decide it, not the optimiser (docs/protectors.md)")
     if args.output:
         c.write_json(summary, args.output)
     if args.plot:
