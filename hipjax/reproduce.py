@@ -278,7 +278,7 @@ def main(out_dir="reproduce_out", as_json=False, parameter_set=None):
                          indent=1))
     else:
         # A measured range (case 1M: 4050-6420 N) is shown as the range, not as NaN.
-        measured = [f"{p:.0f}" if pd.notna(p) else f"{lo:.0f}-{hi:.0f}" for p, lo, hi in
+        measured = [f"{p:g}" if pd.notna(p) else f"{lo:g}-{hi:g}" for p, lo, hi in
                     zip(t3.experiment_peak_N, t3.experiment_low_N, t3.experiment_high_N)]
         show = t3[["case", "sex", "paper_model_peak_N", "hipjax_peak_N", "hipjax_vs_paper_pct"]
                   ].assign(experiment_N=measured, hipjax_vs_experiment_pct=t3.

@@ -77,3 +77,18 @@ def test_cli_writes_report_figures_and_json(tmp_path):
     assert len(alone) >= 1
     for case, cls in zip(alone.case, alone.damping_class):
         assert f"{case} ({cls})" in report.split("by construction")[0]
+
+
+def test_the_console_prints_the_experiments_as_the_paper_does(tmp_path, capsys):
+    # Case 2's experiments printed as 1901, 1714 and 2962 N; the paper has
+    # 1900.8, 1714.4 and 2961.8 (data/table3_cases.csv).
+    assert reproduce.main(out_dir=str(tmp_path)) == 0
+    printed = capsys.readouterr().out
+    t3 = data.load_table3()
+    for case, value in zip(t3.case_id, t3.experiment_peak_N):
+        if value == value:  # a point value (Case 1's is a range)
+            row = next(line.split() for line in printed.splitlines()
+                       if line.split()[:1] == [case])
+            assert f"{value:g}" in row, (case, row)
+    assert any("1900.8" in line for line in printed.splitlines())
+    assert "4050-6420" in printed
