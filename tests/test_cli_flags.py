@@ -222,3 +222,16 @@ def test_sobol_s_pointmass_fall_takes_a_varied_velocity_without_a_drop_height():
                               {"velocity_m_s": object()}) == {}
     assert sobol._drop_height(types.SimpleNamespace(fall="pointmass", drop_height_m=0.1),
                               {"mass_kg": object()}) == {"drop_height_m": 0.1}
+
+
+def test_predict_s_help_names_the_input_columns_no_flag_sets(capsys):
+    # "--input: columns as the flags" left the floor's density and contact
+    # area, which no flag sets, for the user to find by a refused flag.
+    from hipjax import frame
+
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command").choices["predict"]
+    dests = {a.dest for a in sub._actions}
+    only = [col for col in frame.INPUT_COLUMNS if col not in dests]
+    assert "floor_density_kg_per_m3" in only
+    given = next(a for a in sub._actions if a.dest == "input")
+    assert f"and {', '.join(only)}, which no flag sets" in given.help

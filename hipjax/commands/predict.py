@@ -125,6 +125,16 @@ def add(sub, sets):
                         "parameter set's posterior draws (hipjax-calibrated, hipjax-bayes or a "
                         "`fit --method nuts` file)")
     c.add_law_flags(p)
+    # the input columns no flag sets (a CSV's or the Python API's only)
+    from hipjax import frame as _frame
+
+    dests = {a.dest for a in p._actions}
+    only = [col for col in _frame.INPUT_COLUMNS if col not in dests]
+    given = next(a for a in p._actions if a.dest == "input")
+    if only:
+        given.help = given.help.replace(
+            "(columns as the flags)",
+            f"(columns as the flags, and {', '.join(only)}, which no flag sets)")
     p.set_defaults(func=run)
 
 
