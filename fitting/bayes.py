@@ -24,8 +24,8 @@ The model (priors centred on the base set, lau2022 by default):
 Likelihood: for forces, stiffnesses and times, log y ~ N(log f(theta) + u_study,
 sqrt(s^2 + sigma_model^2)) with s = the target's sd / value (its own
 uncertainty: a group mean's standard error, or the printed spread where no n
-is printed, as the target's `assumption` says; 0 where none is reported); for attenuations, which are ratios
-within a study (so the study's factor cancels), y ~ N(f(theta),
+is printed, as the target's `assumption` says; 0 where none is reported); for
+attenuations, which are ratios within a study (so the study's factor cancels), y ~ N(f(theta),
 sqrt(SD^2 + sigma_attenuation^2)).
 
 The gradient of the log density comes from forward mode (one jacfwd of the

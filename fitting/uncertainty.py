@@ -62,6 +62,8 @@ def other_minima(problem, result, ci, level=0.95):
     quantile), at a point outside the best's intervals: the data then hold
     more than one minimum, and intervals from the curvature at one of them
     understate the uncertainty."""
+    if len(result.start_points) < 2:
+        return []  # one start: nothing to compare (and no simulation for s^2)
     s2 = residual_variance(problem, result.z)
     if not np.isfinite(s2):
         return []

@@ -133,6 +133,12 @@ def _catalogue(path):
             for name, rows in table.groupby("protector", sort=False)}
 
 
+def _spelled(known):
+    """Catalogue names by their lower-case spelling: names are matched without
+    regard to case, as floor names are."""
+    return {k.lower(): k for k in known}
+
+
 def ranking_caveat(names, path=None, fit_path=None):
     """A note for a comparison of two or more catalogue pads (None for fewer):
     which of their properties differ (the rest they share), and how far the
@@ -141,9 +147,8 @@ def ranking_caveat(names, path=None, fit_path=None):
     from hipjax import data
 
     known = catalogue(path)
-    canonical = {k.lower(): k for k in known}
-    shown = list(dict.fromkeys(canonical[n.lower()] for n in names
-                               if str(n).lower() in canonical))
+    shown = [n for n in dict.fromkeys(_spelled(known).get(str(x).strip().lower())
+                                      for x in names) if n]
     if len(shown) < 2:
         return None
     fields = sorted({f for name in shown for f in known[name]})
@@ -172,12 +177,11 @@ def rows(n, **fields) -> ProtectorInputs:
 def from_names(names, path=None) -> ProtectorInputs:
     """ProtectorInputs of catalogue names, one per row ('none' or '': no protector)."""
     known = catalogue(path)
-    canonical = {k.lower(): k for k in known}
+    canonical = _spelled(known)
     # Each distinct name is resolved once; rows take theirs by index.
     distinct, index = np.unique(np.asarray(names, dtype=object).astype(str),
                                 return_inverse=True)
     index = index.reshape(-1)
-    # names are matched without regard to case, as floor names are
     resolved = [canonical.get(x.strip().lower(), x.strip()) for x in distinct]
     resolved = [NONE if x.lower() == NONE else x for x in resolved]
     unknown = sorted({x for x in resolved if x not in known and x not in ("", NONE)})

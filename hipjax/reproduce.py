@@ -204,9 +204,14 @@ def _alone(t3):
             "dampings.\n")
 
 
+def _flagged_rows(t3):
+    """(case, warnings) of the Table 3 rows hipjax predict flags."""
+    return [(c, w) for c, w in zip(t3.case, t3.warnings) if w]
+
+
 def _flagged(t3):
     """The Table 3 rows hipjax predict flags, with its warnings (docs/limits.md)."""
-    rows = [(c, w) for c, w in zip(t3.case, t3.warnings) if w]
+    rows = _flagged_rows(t3)
     if not rows:
         return ""
     lines = "".join(f"- case {c}: {w}\n" for c, w in rows)
@@ -268,9 +273,8 @@ def main(out_dir="reproduce_out", as_json=False, parameter_set=None):
     io.write_text(report(t3, t4, variants, s, out), out / "report.md")
     _say(f"wrote {out}/report.md, table3.csv, table4.csv, figure3.png, parity.png, "
          f"attenuation.png in {time.perf_counter() - t0:.1f} s")
-    for case, text in zip(t3.case, t3.warnings):
-        if text:
-            _say(f"warning: Table 3 case {case}: {text}")
+    for case, text in _flagged_rows(t3):
+        _say(f"warning: Table 3 case {case}: {text}")
     if as_json:
         def records(frame):
             return json.loads(frame.to_json(orient="records"))
