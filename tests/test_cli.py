@@ -710,13 +710,27 @@ def test_protector_design_says_when_its_steps_ran_out(capsys, tmp_path):
     assert "note: the design sits on the box's thickest, stiffest corner" in err
 
 
+def test_a_pad_design_that_bottoms_out_exits_3_and_still_writes_its_file(capsys, tmp_path):
+    # exit 0 let a script take a pad the model drives through its own thickness
+    out_file = tmp_path / "pad.json"
+    code, out, err = call(capsys, "protector-design", "--subjects", "4", "--steps", "2",
+                          "--min-thickness-m", "1e-4", "--max-thickness-m", "2e-4",
+                          "--min-stiffness-N-per-m", "100", "--max-stiffness-N-per-m", "2000",
+                          "--output", str(out_file))
+    assert code == 3, err
+    assert "feasible (no subject bottoms the pad out): False" in out
+    assert "not a design to take" in err
+    assert json.loads(out_file.read_text())["feasible"] is False
+
+
 def test_an_infeasible_floor_design_says_why_it_is_not_converged(capsys):
     # "converged: False (first-order gain still open: 0.0 %)" on a box where
     # no floor keeps the deflection limit read as a contradiction
     code, out, err = call(capsys, "floor-design", "--subjects", "4", "--steps", "2",
                           "--min-stiffness-N-per-m", "100", "--max-stiffness-N-per-m", "1000",
                           "--max-thickness-m", "1")
-    assert code == 0, err
+    # the result is printed, but a script reading the status learns it is no design
+    assert code == 3, err
     assert "NOT kept" in out
     assert "converged: False (no design in the bounds keeps the limit)" in out
     assert "first-order gain" not in out

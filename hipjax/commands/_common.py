@@ -17,6 +17,7 @@ import contextlib
 import json
 import math
 import sys
+import textwrap
 import warnings
 
 from hipjax.errors import InputError
@@ -35,6 +36,20 @@ class Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFo
                 action.default is argparse.SUPPRESS or "%(default)" in text:
             return text
         return text + " (default: %(default)s)"
+
+
+# The exit status of a design command whose result is not a design to take (no
+# design in the bounds keeps the floor's deflection limit; the pad bottoms out):
+# the closest design found is still printed and written, so a script that reads
+# the file must also read the status (or the file's `feasible`).
+INFEASIBLE_EXIT = 3
+
+
+def design_exit_status(parser, what):
+    parser.epilog += "\n\n" + textwrap.fill(
+        f"exit status: 0 for a design; {INFEASIBLE_EXIT} when {what} (the closest design "
+        "found is still printed and written, with feasible: false); 2 for a refused input, "
+        "1 for an unexpected error", width=79)
 
 
 def examples(*lines):

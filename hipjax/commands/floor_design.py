@@ -19,6 +19,7 @@ def add(sub, sets):
                       "hipjax floor-design --subjects 64 --output floor.json",
                       "hipjax floor-design --min-stiffness-N-per-m 50000 --max-thickness-m 0.05",
                       "hipjax floor-design --subjects 32 --protector 'Safehip Soft'")
+    c.design_exit_status(d, "no design in the bounds keeps the deflection limit")
     d.add_argument("--input", help="CSV cohort (predict's columns; its floor columns are "
                    "replaced, its protector columns kept); default: the default cohort, "
                    "standing falls")
@@ -126,4 +127,4 @@ def run(args):
         c.save_plot(plots.history(r["history"], ylabel="Lagrangian (N)",
                                   title="Floor design: the augmented Lagrangian by step"),
                     args.plot)
-    return 0
+    return 0 if r["feasible"] else c.INFEASIBLE_EXIT

@@ -12,6 +12,7 @@ def add(sub, sets):
                       "hipjax protector-design --subjects 16 --max-thickness-m 0.015 --grid 5 "
                       "--plot design.png",
                       "hipjax protector-design --input subjects.csv --floor soft --output pad.json")
+    c.design_exit_status(e, "the designed pad bottoms out for some subject")
     e.add_argument("--input", help="CSV cohort (predict's columns; its floor and protector "
                    "columns are replaced); default: the default cohort, standing falls")
     c.add_subjects(e, 16)
@@ -139,4 +140,4 @@ def run(args):
             r["history"], ylabel="expected fracture probability",
             title=f"Protector design on the {args.floor} floor: objective by step")
         c.save_plot(fig, args.plot)
-    return 0
+    return 0 if r["feasible"] else c.INFEASIBLE_EXIT
