@@ -365,6 +365,13 @@ class AccuracyWarning(UserWarning):
     """Some subject's result may miss hipjax's stated accuracy (1e-3)."""
 
 
+def stage_crossed(inputs, res):
+    """Whether each row's compression passed the stage law's first threshold
+    (d1 = threshold_1 STT), where its force jumps (_stage_check)."""
+    d1 = np.asarray(inputs.threshold_1, float) * np.asarray(inputs.thickness_m, float)
+    return np.asarray(res.max_compression_m, float) > d1
+
+
 def _stage_check(flags, inputs, res):
     """Under the stage law the force jumps where the compression passes a
     threshold (d1 = threshold_1 STT, d2), and a peak at a jump is sampled
@@ -374,8 +381,7 @@ def _stage_check(flags, inputs, res):
     at 5e-7, 1616 at 1e-7). So every row whose compression passes d1 is
     flagged; below d1 the force is linear and the peak as accurate as
     under the other laws."""
-    d1 = np.asarray(inputs.threshold_1, float) * np.asarray(inputs.thickness_m, float)
-    crossed = np.asarray(res.max_compression_m, float) > d1
+    crossed = stage_crossed(inputs, res)
     if crossed.any():
         rows = np.flatnonzero(crossed)
         warnings.warn(f"row(s) {(rows + 1).tolist()[:10]}{'...' if rows.size > 10 else ''}: "
@@ -490,5 +496,6 @@ def trajectory(frame, **options_of_predict):
     without one), hip_displacement_m
     and floor_displacement_m, at the batch's time step. `row` is the
     subject's position in `frame`, from 0 (not its index label: the table
-    predict returns keeps frame's index, so `table.iloc[row]` is its row)."""
+    predict returns keeps frame's index, so `table.iloc[row]` is its row;
+    `predict --curves` and sensitivity.local count rows from 1)."""
     return predict(frame, trajectory=True, progress=False, **options_of_predict)[1]

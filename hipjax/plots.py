@@ -1,8 +1,24 @@
 """matplotlib figures. Each function draws on a new figure and returns it."""
 
+import textwrap
+
 import matplotlib.ticker
 import matplotlib.pyplot as plt
 import numpy as np
+
+# A title longer than this many characters is wrapped onto further lines (the
+# figures are 6.4 in wide; a longer line ran off the figure's edge).
+TITLE_WIDTH = 64
+
+
+def _title(ax, text, width=TITLE_WIDTH):
+    ax.set_title("\n".join(textwrap.wrap(text, width)) if text else text)
+
+
+# A force-time figure's time axis ends this much past the last force of any of
+# its curves (the curves run to the longest row's end time; a row's force is 0
+# once it has left the floor).
+TIME_MARGIN = 1.15
 
 
 def force_time(curves, *, title="Hip force in a sideways fall"):
@@ -10,10 +26,15 @@ def force_time(curves, *, title="Hip force in a sideways fall"):
     (time_to_peak_s, peak_N)) to mark a peak found elsewhere (predict's, from
     its own step, which the sampled curve may step over). The peak of each
     (else the curve's largest force) is marked, and its value and time are in
-    the legend (labels beside close peaks would overlap)."""
+    the legend (labels beside close peaks would overlap). The time axis ends
+    TIME_MARGIN past the last nonzero force of any curve."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    last, end = 0.0, 0.0
     for label, t, f, *peak in curves:
         t, f = np.asarray(t), np.asarray(f)
+        end = max(end, float(t.max(initial=0.0)))
+        if np.any(f > 0):
+            last = max(last, float(t[f > 0].max()))
         if peak:
             t_peak, f_peak = (float(x) for x in peak[0])
         else:
@@ -21,9 +42,11 @@ def force_time(curves, *, title="Hip force in a sideways fall"):
             t_peak, f_peak = float(t[i]), float(f[i])
         (line,) = ax.plot(1e3 * t, f, label=f"{label}: {f_peak:.0f} N at {1e3 * t_peak:.1f} ms")
         ax.plot(1e3 * t_peak, f_peak, "o", color=line.get_color())
+    if last > 0:
+        ax.set_xlim(0.0, 1e3 * min(end, TIME_MARGIN * last))
     ax.set_xlabel("time from first contact (ms)")
     ax.set_ylabel("hip force (N)")
-    ax.set_title(title)
+    _title(ax, title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -51,7 +74,7 @@ def parity(measured, predicted, *, labels=None, band=0.2, title="Predicted vs me
     ax.set_ylim(0, hi)
     ax.set_xlabel("measured peak hip force (N)")
     ax.set_ylabel("predicted peak hip force (N)")
-    ax.set_title(title)
+    _title(ax, title)
     ax.legend(fontsize=8, loc="upper left")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -89,7 +112,7 @@ def fit_errors(residuals, *, band=0.2, title="Fitted against measured, per targe
         ax.set_xlabel(label)
         ax.grid(alpha=0.3, axis="x")
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    axes[0, 0].set_title(title)
+    _title(axes[0, 0], title)
     fig.tight_layout()
     return fig
 
@@ -109,7 +132,7 @@ def attenuation_bars(floors, series, ranges=None, *, title="Force attenuation vs
         ax.bar(x + (j + k) * width, values, width, label=name)
     ax.set_xticks(x + width * (len(series) + k - 1) / 2, floors)
     ax.set_ylabel("attenuation of peak force (%)")
-    ax.set_title(title)
+    _title(ax, title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
@@ -133,7 +156,7 @@ def risk_by_bmi(out, *, bins=8, title="Fracture probability by BMI"):
                 alpha=0.15, ms=2)
     ax.set_xlabel("BMI (kg/m$^2$)")
     ax.set_ylabel("fracture probability P(strength < peak)")
-    ax.set_title(title)
+    _title(ax, title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -159,11 +182,17 @@ def design_map(result, *, title="Protector design: expected fracture probability
         ax.fill([], [], facecolor="none", hatch="xx", edgecolor="black",
                 label="the pad bottoms out (some subject)")
     best = result["grid_best"]
-    # A hollow square larger than the star, so that both show where they coincide.
-    ax.plot(1e-3 * best["stiffness_N_per_m"], 1e3 * best["thickness_m"], "s", mfc="none",
-            mec="white", mew=2, ms=16, label="grid best", clip_on=False, zorder=5)
+    # A hollow square larger than the star, so that both show where they
+    # coincide: white edged in black, seen on the map and on the white margin.
+    at = (1e-3 * best["stiffness_N_per_m"], 1e3 * best["thickness_m"])
+    ax.plot(*at, "s", mfc="none", mec="black", mew=4, ms=16, clip_on=False, zorder=5)
+    ax.plot(*at, "s", mfc="none", mec="white", mew=2, ms=16, clip_on=False, zorder=5)
+    ax.plot([], [], "s", mfc="none", mec="white", mew=2, ms=10, label=f"grid best ({best['objective']:.4f})")
     ax.plot(1e-3 * result["stiffness_N_per_m"], 1e3 * result["thickness_m"], "*", color="red",
-            ms=12, label="gradient optimum", clip_on=False, zorder=4)
+            ms=12, label=f"gradient optimum ({result['objective']:.4f})", clip_on=False,
+            zorder=4)
+    if "unprotected" in result:
+        ax.plot([], [], " ", label=f"without a pad: {result['unprotected']:.4f}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     # A margin around the grid, so that a marker on a bound is drawn whole.
@@ -177,7 +206,7 @@ def design_map(result, *, title="Protector design: expected fracture probability
         axis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax.set_xlabel("pad initial stiffness (kN/m)")
     ax.set_ylabel("pad thickness (mm)")
-    ax.set_title(title)
+    _title(ax, title)
     # below the map, so that it hides no cell; a grey box, so that the white
     # square shows in it
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3,
@@ -222,7 +251,8 @@ def tornado(quantities, elasticities, *, title="Elasticity of the peak force"):
     ax.barh(np.asarray(quantities)[order], np.asarray(elasticities)[order], color=colors)
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel("elasticity d ln F / d ln p (% change of peak per % change)")
-    ax.set_title(title)
+    # the long labels push the axes to the right: a narrower title
+    _title(ax, title, width=TITLE_WIDTH * 2 // 3)
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
     return fig
@@ -236,7 +266,7 @@ def sobol_bars(table, *, title="Sobol indices of the peak force"):
         ax.bar(x + offset, table[key], 0.4, yerr=np.maximum(err, 0), capsize=3, label=label)
     ax.set_xticks(x, table["input"], rotation=30, ha="right")
     ax.set_ylabel("Sobol index")
-    ax.set_title(title)
+    _title(ax, title)
     ax.legend()
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
@@ -257,19 +287,25 @@ def violins(peaks, *, threshold_N=None, title="Peak hip force by floor"):
         ax.axhline(threshold_N, color="tab:red", ls="--", label=f"{threshold_N:g} N")
         ax.legend()
     ax.set_ylabel("peak hip force (N)")
-    ax.set_title(title)
+    ax.text(0.01, 0.01, "bars: median, smallest and largest", transform=ax.transAxes,
+            fontsize=7, color="0.3", va="bottom")
+    _title(ax, title)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     return fig
 
 
-def history(values, *, ylabel="loss", title="Optimiser progress"):
-    """An optimiser's objective by step."""
+def history(values, *, ylabel="loss", title="Optimiser progress", reference=None):
+    """An optimiser's objective by step; reference: (label, value), a
+    horizontal line to read the objective against (a rigid floor's peak)."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    ax.plot(np.arange(1, len(values) + 1), values)
+    ax.plot(np.arange(1, len(values) + 1), values, label=ylabel.split(" (")[0])
+    if reference is not None:
+        ax.axhline(reference[1], color="0.4", ls="--", label=reference[0])
+        ax.legend(fontsize=8)
     ax.set_xlabel("step")
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
+    _title(ax, title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig

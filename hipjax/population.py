@@ -197,7 +197,9 @@ def _model_flags(res, inputs, subjects, law):
     the model allows and a body cannot reach, or that the model's law makes
     (docs/limits.md): a tissue compressed past its thickness (its own share
     under the series law), a peak at first contact (the damper's c v), a BMI
-    outside the range of the Table 1 regressions."""
+    outside the range of the Table 1 regressions; under the stage law, a
+    compression past its first threshold (the force jumps there: predict's
+    accuracy warning)."""
     tissue_d = np.asarray(tissue.tissue_compression(
         np.asarray(res.max_compression_m, float), inputs, law), float)
     bmi = tissue.bmi(np.asarray(subjects.height_m, float), np.asarray(subjects.mass_kg, float))
@@ -209,7 +211,9 @@ def _model_flags(res, inputs, subjects, law):
         "damping)": (np.asarray(res.time_to_peak_s, float) == 0)
         & (np.asarray(inputs.damping_N_s_per_m, float) > 0),
         f"with a BMI outside {lo:g}-{hi:g} (the regressions' range)": (bmi < lo) | (bmi > hi),
-    }
+    } | ({"past the stage law's first threshold, where its force jumps (the peak resolved only "
+          "to the time step: accuracy not guaranteed)": api.stage_crossed(inputs, res)}
+         if law == options.SpringLaw.STAGE else {})
 
 
 def _warn_flagged(res, what, source, model=None):

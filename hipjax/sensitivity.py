@@ -72,7 +72,9 @@ def local(frame, *, parameter_set=None, dt=None, spring=options.SPRING_FOR_RESUL
     """Derivatives and elasticities of the peak force for every subject of
     `frame` (predict's columns; anything hipjax.frame.as_frame reads).
 
-    Returns a long DataFrame: row, the frame's label columns
+    Returns a long DataFrame: row (counted from 1, as the command line's
+    tables and warnings count rows; hipjax.trajectory's `row` is a position,
+    from 0), the frame's label columns
     (hipjax.frame.PASSTHROUGH: id, subject_id, study, ...), quantity, value
     (in the unit its name ends with), peak_force_N (the row's peak, as
     predict gives it), d_peak (d peak / d value: N per the value's unit),

@@ -670,12 +670,12 @@ def test_predict_s_plot_labels_the_table_s_peak(tmp_path, capsys, monkeypatch):
     # labelled 3288 N at 18.6 ms, the table's row said 3343 N.
     from hipjax import plots
 
-    drawn = []
+    drawn, titles = [], []
     real = plots.force_time
     monkeypatch.setattr(plots, "force_time", lambda curves, **kw: drawn.extend(curves)
-                        or real(curves, **kw))
+                        or titles.append(kw.get("title")) or real(curves, **kw))
     src, out, png = tmp_path / "in.csv", tmp_path / "o.csv", tmp_path / "p.png"
-    pd.DataFrame({"sex": "F", "height_m": 1.62, "mass_kg": 60.0,
+    pd.DataFrame({"subject_id": ["ann", "bea"], "sex": "F", "height_m": 1.62, "mass_kg": 60.0,
                   "protector": ["none", "custom"], "protector_thickness_m": [np.nan, 0.015],
                   "protector_stiffness_N_per_m": [np.nan, 1e8],
                   "protector_plateau_force_N": [np.nan, 1e9]}).to_csv(src, index=False)
@@ -688,6 +688,13 @@ def test_predict_s_plot_labels_the_table_s_peak(tmp_path, capsys, monkeypatch):
     legend = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
     assert legend[1].endswith(f"{table.peak_force_N[1]:.0f} N at "
                               f"{1e3 * table.time_to_peak_s[1]:.1f} ms")
+    # the legend names a row as the user did, and a custom pad by what it is
+    # ("row 2: F, rigid, custom" before); the title names the model
+    assert [label for label, *_ in drawn] == ["row 1 (ann): F, rigid",
+                                              "row 2 (bea): F, rigid, custom pad (15 mm, "
+                                              "1e+05 kN/m)"]
+    assert titles == ["Hip force in a sideways fall (lau2022: nested spring, kelvin_voigt "
+                      "damping)"]
 
 
 def test_protector_design_says_when_its_steps_ran_out(capsys, tmp_path):

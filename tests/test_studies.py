@@ -253,6 +253,23 @@ def test_sensitivity_carries_each_row_s_warnings_as_predict_gives_them(tmp_path,
     assert "warning: row 2: peak not confirmed" in err and "row 3:" not in err
 
 
+def test_a_population_under_the_stage_law_counts_the_rows_predict_flags_for_its_jumps():
+    # predict flags every row past the stage law's first threshold (its force
+    # jumps there); the population summary said nothing of it
+    frame = pd.DataFrame({"sex": ["F", "M", "F"], "height_m": [1.62, 1.8, 1.7],
+                          "mass_kg": [60.0, 95.0, 58.0],
+                          "tissue_stiffness_N_per_m": [np.nan, np.nan, 1e7]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        flagged = int(hipjax.predict(frame, spring_law="stage").warnings.str.contains(
+            "stage law: the force jumps").sum())
+    assert flagged == 2  # the stiff tissue stays below its first threshold
+    with pytest.warns(population.StudyWarning) as caught:
+        population.peaks_by_floor(frame, floors=["rigid"], spring_law="stage", source="cohort")
+    said = " ".join(str(w.message) for w in caught)
+    assert f"{flagged} past the stage law's first threshold, where its force jumps" in said
+
+
 def test_studies_say_when_a_subject_s_peak_is_one_predict_would_flag():
     # A 100 N/m tissue's impact outlasts the end time: predict flags "peak not
     # reached"; the population summary, floor design and protector design

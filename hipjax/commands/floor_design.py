@@ -50,7 +50,7 @@ def add(sub, sets):
                    help="random seed of the default cohort")
     d.add_argument("--output", help="JSON file to write")
     d.add_argument("--json", action="store_true", help="print the result as JSON")
-    d.add_argument("--plot", help="PNG of the Lagrangian over the optimiser's steps")
+    d.add_argument("--plot", help="figure (.png, .pdf or .svg) of the Lagrangian over the optimiser's steps")
     c.add_law_flags(d)
     d.set_defaults(func=run)
 
@@ -124,7 +124,12 @@ def run(args):
     if args.output:
         c.write_json(result, args.output)
     if args.plot:
-        c.save_plot(plots.history(r["history"], ylabel="Lagrangian (N)",
-                                  title="Floor design: the augmented Lagrangian by step"),
-                    args.plot)
+        pad = "" if not worn else f", {args.protector}"
+        c.save_plot(plots.history(
+            r["history"], ylabel="Lagrangian (N)",
+            reference=(f"rigid floor: {r['rigid_N']:.0f} N", r["rigid_N"]),
+            title=f"Floor design{pad}: the augmented Lagrangian by step; design "
+                  f"{r['stiffness_N_per_m'] / 1e3:.1f} kN/m, {1e3 * r['thickness_m']:.1f} mm, "
+                  f"{objective} peak {r['peak_N']:.0f} N"
+                  + ("" if r["converged"] else " (not converged)")), args.plot)
     return 0 if r["feasible"] else c.INFEASIBLE_EXIT

@@ -61,8 +61,8 @@ def add(sub, sets):
                         "run with each")
     c.add_pad_flags(p, "a custom protector, run beside the --protector ones (add "
                        "--protector none for the bare cohort too)")
-    p.add_argument("--plot", help="PNG violin plot of the peaks per floor (and protector)")
-    p.add_argument("--risk-plot", help="PNG of the fracture probability against BMI, by floor "
+    p.add_argument("--plot", help="figure (.png, .pdf or .svg): violin plot of the peaks per floor (and protector)")
+    p.add_argument("--risk-plot", help="figure (.png, .pdf or .svg) of the fracture probability against BMI, by floor "
                    "and protector")
     p.add_argument("--coordinator", default=c.default("127.0.0.1:47701"),
                    help="multi-host: address of process 0 (host:port)")
@@ -175,22 +175,31 @@ def run(args):
     c.note(protector.ranking_caveat([p for p in protectors if isinstance(p, str)]))
     if args.output:
         c.write_csv(recorded, args.output)
-    if args.plot:
-        def floor_label(name):
-            # a custom floor drawn with what it is
-            if name != "custom":
-                return name
-            return (f"custom ({given['floor_stiffness_N_per_m'] / 1e3:.3g} kN/m, "
-                    f"{1e3 * given['floor_thickness_m']:.3g} mm)")
 
+    def floor_label(name):
+        # a custom floor drawn with what it is
+        if name != "custom":
+            return name
+        return (f"custom ({given['floor_stiffness_N_per_m'] / 1e3:.3g} kN/m, "
+                f"{1e3 * given['floor_thickness_m']:.3g} mm)")
+
+    # the model the figures are of
+    model = "; ".join(dict.fromkeys(
+        f"{r.parameter_set}, {r.spring_law} spring, {r.contact} damping"
+        for r in summary.itertuples())) if "contact" in summary else None
+    if args.plot:
         named = {floor_label(k) if isinstance(k, str) else
                  (floor_label(k[0]) if k[1] == "none" else f"{floor_label(k[0])}, {k[1]}"): v
                  for k, v in peaks.items()}
         padded = any(not isinstance(k, str) and k[1] != "none" for k in peaks)
-        title = "Peak hip force by floor" + (" and protector" if padded else "")
+        title = ("Peak hip force by floor" + (" and protector" if padded else "")
+                 + (f" ({model})" if model else ""))
         c.save_plot(plots.violins(named, threshold_N=args.threshold_n, title=title), args.plot)
     if args.risk_plot:
-        c.save_plot(plots.risk_by_bmi(population.risk_frame(frame, peaks)), args.risk_plot)
+        risk = population.risk_frame(frame, peaks)
+        risk["floor"] = risk.floor.map(floor_label)
+        c.save_plot(plots.risk_by_bmi(risk, title="Fracture probability by BMI"
+                                      + (f" ({model})" if model else "")), args.risk_plot)
     return 0
 
 

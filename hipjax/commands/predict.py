@@ -100,7 +100,7 @@ def add(sub, sets):
                    "subject flags then do not apply")
     p.add_argument("--output", help="CSV to write: input columns, values used, results")
     p.add_argument("--json", action="store_true", help="print JSON records")
-    p.add_argument("--plot", help=f"PNG of the force-time curves (the first {PLOT_ROWS} "
+    p.add_argument("--plot", help=f"figure (.png, .pdf or .svg) of the force-time curves (the first {PLOT_ROWS} "
                    "subjects)")
     p.add_argument("--curves", help="CSV of every row's force-time curve from the same run "
                    "as the table, in long format (columns row, counted from 1 in the "
@@ -248,6 +248,34 @@ def run(args):
     return 0
 
 
+def _curve_label(r, i):
+    """A plotted row as the table gives it: its number, the user's label, sex,
+    floor and pad (a custom floor or pad with its stiffness and thickness)."""
+    from hipjax import frame as _frame
+
+    named = next((str(r[col]) for col in _frame.PASSTHROUGH
+                  if col in r.index and str(r[col]) not in ("", "nan")), None)
+    floor = r.floor
+    if floor == "custom":
+        floor = (f"custom floor ({r.floor_stiffness_N_per_m / 1e3:.3g} kN/m, "
+                 f"{1e3 * r.floor_thickness_m:.3g} mm)")
+    text = f"row {i + 1}" + (f" ({named})" if named else "") + f": {r.sex}, {floor}"
+    pad = r.get("protector", "none")
+    if pad == "custom":
+        pad = (f"custom pad ({1e3 * r.protector_thickness_m:.3g} mm, "
+               f"{r.protector_stiffness_N_per_m / 1e3:.3g} kN/m)")
+    return text if pad == "none" else f"{text}, {pad}"
+
+
+def _model_caption(out):
+    """The parameter set, spring law and contact of the rows drawn."""
+    parts = []
+    for column in ("parameter_set", "spring_law", "contact"):
+        values = list(dict.fromkeys(out[column].astype(str)))
+        parts.append(values[0] if len(values) == 1 else "/".join(values))
+    return f"{parts[0]}: {parts[1]} spring, {parts[2]} damping"
+
+
 def _plot(frame, out, run_options, path, curves=None):
     import warnings
 
@@ -255,21 +283,22 @@ def _plot(frame, out, run_options, path, curves=None):
     from hipjax import plots
 
     first = frame.iloc[:PLOT_ROWS].reset_index(drop=True)
+    shown = out.iloc[:PLOT_ROWS].reset_index(drop=True)
     if curves is None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # said once above
             curves = hipjax.trajectory(first, **run_options)
     else:
         curves = curves[curves.row < PLOT_ROWS]
-    label = [f"row {i + 1}: {first.sex[i]}, {out.floor[i]}"
-             + ("" if out.protector[i] == "none" else f", {out.protector[i]}")
-             for i in range(len(first))]
+    label = [_curve_label(shown.iloc[i], i) for i in range(len(first))]
     # the legend gives the table's peak (the curve is sampled at the base step,
     # a row may have run finer)
     drawn = curves.row.nunique()
     c.save_plot(plots.force_time([(label[i], g.time_s, g.force_N,
                                    (out.time_to_peak_s.iloc[i], out.peak_force_N.iloc[i]))
-                                  for i, g in curves.groupby("row")]), path,
+                                  for i, g in curves.groupby("row")],
+                                 title=f"Hip force in a sideways fall ({_model_caption(shown)})"),
+                path,
                 None if drawn == len(out) else
                 f"the curves of the first {drawn} of {len(out)} rows (--curves writes all)")
 

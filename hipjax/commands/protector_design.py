@@ -44,7 +44,7 @@ def add(sub, sets):
                    help="random seed of the default cohort")
     e.add_argument("--output", help="JSON file to write")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
-    e.add_argument("--plot", help="PNG: the grid's map with both optima (with --grid), "
+    e.add_argument("--plot", help="figure (.png, .pdf or .svg): the grid's map with both optima (with --grid), "
                    "else the objective by step")
     c.add_law_flags(e)
     e.set_defaults(func=run)
@@ -138,6 +138,7 @@ def run(args):
                                f"{args.floor} floor: expected fracture probability") \
             if "grid" in r else plots.history(
             r["history"], ylabel="expected fracture probability",
+            reference=(f"without a pad: {r['unprotected']:.4f}", r["unprotected"]),
             title=f"Protector design on the {args.floor} floor: objective by step")
         c.save_plot(fig, args.plot)
     return 0 if r["feasible"] else c.INFEASIBLE_EXIT
