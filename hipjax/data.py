@@ -155,7 +155,8 @@ _VALUES = ("value_mean", "value_sd", "value_low", "value_high")
 
 
 def _check_quoted_rows(table, path, allowed):
-    """Unique row_id, allowed categories, a non-empty quote and at least one value."""
+    """Unique row_id, allowed categories, a non-empty quote and location, and at
+    least one value."""
     seen = set()
     for i, row in enumerate(table.itertuples(index=False), start=1):
         if not row.row_id.strip() or row.row_id in seen:
@@ -169,6 +170,9 @@ def _check_quoted_rows(table, path, allowed):
         if not row.quote.strip():
             raise InputError("every row needs the quoted text its numbers come from",
                              source=path, row=i, column="quote")
+        if not str(row.location).strip() or str(row.location) == "nan":
+            raise InputError("every row needs where in its source the number is (a table, "
+                             "a figure, the abstract)", source=path, row=i, column="location")
         if all(np.isnan(getattr(row, c)) for c in _VALUES):
             raise InputError("no value: give value_mean, value_low or value_high",
                              source=path, row=i, column="value_mean")

@@ -100,6 +100,13 @@ def test_missing_quote_is_refused(tmp_path):
     _refused(_broken_copy(tmp_path, edit), row=1, column="quote")
 
 
+def test_missing_location_is_refused(tmp_path):
+    # three rows had no location in their source (the abstract, as their neighbours)
+    def edit(rows):
+        rows[2]["location"] = ""
+    _refused(_broken_copy(tmp_path, edit), row=3, column="location")
+
+
 def test_non_number_is_refused(tmp_path):
     def edit(rows):
         rows[3]["value_mean"] = "about 900"
