@@ -199,6 +199,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     inputs = runner.cast(inputs, _dtype(dtype))
     pads, pad_names = _frame.to_protectors(frame, source=source, default=protector or "none")
     pads = pads if pads.present.any() else None
+    given_t_end = t_end
     if trajectory and t_end is None:
         # The bound lies just past the maximum compression; the unloading
         # takes about as long again, so a curve runs to TRAJECTORY_SPAN times
@@ -207,6 +208,11 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     cfg = runner.config(inputs, dt=dt, t_end=t_end, scheme=scheme, spring=spring,
                        spring_law=spring_law, protector=pads, contact=contact,
                        trajectory=trajectory)
+    if given_t_end is not None and _runs_past(given_t_end, cfg.dt):
+        warnings.warn(f"t_end {given_t_end:.3g} s: the run goes on to "
+                      f"{runner.simulated_end_s(given_t_end, cfg.dt):.3g} s (whole blocks of "
+                      f"{runner.STEP_BUCKET} steps of {cfg.dt:.3g} s), and a peak after t_end "
+                      "is counted", UserWarning, stacklevel=2)
     if not isinstance(gradients, (bool, np.bool_)):
         raise ValueError(f"gradients {gradients!r} must be True or False: True adds every "
                          "d_peak_d_<input> column at once")
@@ -225,7 +231,8 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
     reached = res.peak_reached
     if not reached.all():
         rows = (np.flatnonzero(~reached) + 1).tolist()
-        warnings.warn(f"by the end time, {t_end or cfg.n_steps * cfg.dt:.3g} s, the run could "
+        ran = runner.simulated_end_s(t_end, cfg.dt) if t_end else cfg.n_steps * cfg.dt
+        warnings.warn(f"by the end time, {ran:.3g} s, the run could "
                       f"not confirm that row(s) {rows[:10]}{'...' if len(rows) > 10 else ''} "
                       "had passed their peak (the compression still rising, or its maximum "
                       "below the static load): their peak_force_N is the largest force up to "
@@ -484,6 +491,12 @@ def _validity_flags(flags, inputs, subjects, res, tissue_d, law=options.SPRING_L
     for mask, messages in checks:
         rows = np.flatnonzero(mask)
         flags.add_rows(rows, messages(rows))
+
+
+def _runs_past(t_end, dt):
+    """Whether an end time t_end (s) is run more than one time step past (its
+    steps rounded up to whole blocks: runner.simulated_end_s)."""
+    return runner.simulated_end_s(t_end, dt) > float(t_end) + dt
 
 
 def trajectory(frame, **options_of_predict):

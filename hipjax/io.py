@@ -218,3 +218,27 @@ def same_file(a, b):
         return Path(a).resolve() == Path(b).resolve()
     except OSError:
         return False
+
+
+def records(frame):
+    """A DataFrame's rows as a list of dicts of plain Python values, for
+    json.dumps: floats at full precision (Python's shortest repr that reads
+    back to the same double; pandas' to_json keeps 10 decimal places, so a
+    fracture probability of 1.018e-09 was written 0.000000001), NaN as None
+    (JSON's null), NumPy integers and booleans as Python's."""
+    import math
+
+    import numpy as np
+
+    def plain(value):
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        if isinstance(value, (int, np.integer)):
+            return int(value)
+        if isinstance(value, (float, np.floating)):
+            return None if math.isnan(value) else float(value)
+        if value is None or value is pd.NA or value is pd.NaT:
+            return None
+        return value
+
+    return [{str(k): plain(v) for k, v in row.items()} for row in frame.to_dict("records")]

@@ -187,7 +187,8 @@ def design_map(result, *, title="Protector design: expected fracture probability
     at = (1e-3 * best["stiffness_N_per_m"], 1e3 * best["thickness_m"])
     ax.plot(*at, "s", mfc="none", mec="black", mew=4, ms=16, clip_on=False, zorder=5)
     ax.plot(*at, "s", mfc="none", mec="white", mew=2, ms=16, clip_on=False, zorder=5)
-    ax.plot([], [], "s", mfc="none", mec="white", mew=2, ms=10, label=f"grid best ({best['objective']:.4f})")
+    ax.plot([], [], "s", mfc="none", mec="white", mew=2, ms=10,
+            label=f"grid best ({best['objective']:.4f})")
     ax.plot(1e-3 * result["stiffness_N_per_m"], 1e3 * result["thickness_m"], "*", color="red",
             ms=12, label=f"gradient optimum ({result['objective']:.4f})", clip_on=False,
             zorder=4)

@@ -243,6 +243,33 @@ def _warn_flagged(res, what, source, model=None):
                       stacklevel=3)
 
 
+# A design's progress line: after the first step (with the time it took and
+# what the whole run would take at that rate), every tenth of the steps, and
+# at least every PROGRESS_SECONDS (a large cohort's step can take a minute).
+PROGRESS_SECONDS = 60.0
+
+
+class _StepProgress:
+    def __init__(self, name, steps, show):
+        self.name, self.steps, self.show = name, steps, show
+        self.start = self.last = time.perf_counter()
+
+    def tick(self, step, text):
+        if not self.show:
+            return
+        now = time.perf_counter()
+        if step == 1 and self.steps > 1:
+            took = now - self.start
+            print(f"{self.name}: step 1/{self.steps}, {text} ({took:.1f} s with compilation; "
+                  f"at most about {took * self.steps / 60:.1f} min for all {self.steps} steps at "
+                  "that rate)", file=sys.stderr, flush=True)
+        elif step % max(self.steps // 10, 1) == 0 or now - self.last >= PROGRESS_SECONDS:
+            print(f"{self.name}: step {step}/{self.steps}, {text}", file=sys.stderr, flush=True)
+        else:
+            return
+        self.last = now
+
+
 # floor_design's design keeps its deflection limit to this relative tolerance.
 FEASIBLE_TOLERANCE = 1e-3
 
@@ -383,7 +410,8 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     rounds = 1 if limit is None else min(6, max(steps // 10, 1))
     # `steps` in all: the first rounds take one more where they do not divide
     per_round = [steps // rounds + (r < steps % rounds) for r in range(rounds)]
-    history, show = [], devices.shows_progress(progress)
+    history = []
+    ticker = _StepProgress("floor design", steps, devices.shows_progress(progress))
     best = None  # (peak, z) of the best design that keeps the constraint
     closest = None  # (largest fraction, z) when none does
     moved, round_peaks = np.inf, []
@@ -398,10 +426,7 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
             history.append(float(value) * scale)
             updates, state = opt.update(grad, state)
             z = optax.projections.projection_box(optax.apply_updates(z, updates), lo, hi)
-            step = len(history)
-            if show and step % max(steps // 10, 1) == 0:
-                print(f"floor design: step {step}/{steps}, Lagrangian "
-                      f"{history[-1]:.1f} N", file=sys.stderr, flush=True)
+            ticker.tick(len(history), f"Lagrangian {history[-1]:.1f} N")
         peak, fraction = (float(x) for x in (lambda o: (o[0], jnp.max(o[1])))(simulate(z)))
         moved = float(jnp.max(jnp.abs(z - z_round)))
         round_peaks.append(peak)
@@ -595,7 +620,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
         z0 = hi
     z, state = z0, opt.init(z0)
     history = []
-    show = devices.shows_progress(progress)
+    ticker = _StepProgress("protector design", steps, devices.shows_progress(progress))
     best = None  # (objective, z) of the best step where no subject bottoms the pad out
     for i in range(steps):
         value, grad, worn = value_and_grad(z)
@@ -606,9 +631,7 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
         # scaled by its size, so that the learning rate reads in log units.
         updates, state = opt.update(grad / jnp.maximum(value, 1e-12), state)
         z = optax.projections.projection_box(optax.apply_updates(z, updates), lo, hi)
-        if show and (i + 1) % max(steps // 10, 1) == 0:
-            print(f"protector design: step {i + 1}/{steps}, expected fracture probability "
-                  f"{history[-1]:.4f}", file=sys.stderr, flush=True)
+        ticker.tick(i + 1, f"expected fracture probability {history[-1]:.4f}")
     # The last step's pad bottoms out for some subject: the design is the best
     # step's where none did (a bottomed pad's low peak is not a pad's), if any.
     ended_bottomed = float(value_and_grad(z)[2]) > 0

@@ -277,7 +277,7 @@ def main(out_dir="reproduce_out", as_json=False, parameter_set=None):
         _say(f"warning: Table 3 case {case}: {text}")
     if as_json:
         def records(frame):
-            return json.loads(frame.to_json(orient="records"))
+            return io.records(frame)
         print(json.dumps({"table3": records(t3), "table4": records(t4), "summary": s},
                          indent=1))
     else:

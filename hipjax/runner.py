@@ -115,6 +115,12 @@ def _n_steps(t_end, dt):
     return STEP_BUCKET * max(1, math.ceil(round(t_end / dt, 6) / STEP_BUCKET))
 
 
+def simulated_end_s(t_end, dt):
+    """The time a run given the end time t_end (s) at the step dt simulates:
+    t_end rounded up to whole blocks of STEP_BUCKET steps."""
+    return _n_steps(float(t_end), float(dt)) * float(dt)
+
+
 def config(inputs, *, dt=None, t_end=None, scheme=options.SCHEME, newton_iterations=None,
            width_m=DEFAULT_WIDTH_M, spring=options.SPRING_FOR_GRADIENTS,
            spring_law=options.SPRING_LAW, trajectory=False, protector=None,

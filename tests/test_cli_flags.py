@@ -298,5 +298,50 @@ def test_predict_s_end_time_is_a_flag(capsys, tmp_path):
     assert bool(pd.read_csv(out).peak_reached[0])
     assert cli.main(argv + ["--t-end-s", "0.01"]) == 0
     assert not bool(pd.read_csv(out).peak_reached[0])
-    assert "--t-end-s on the command line" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--t-end-s on the command line" in err
+    # 200 steps run as 256: both warnings say the time simulated (the end-time
+    # warning gave 0.01 s, and the peak could lie past it)
+    assert "t_end 0.01 s: the run goes on to 0.0128 s (whole blocks of 256 steps" in err
+    assert "by the end time, 0.0128 s," in err
+    assert pd.read_csv(out).time_to_peak_s[0] <= 0.0128
     assert "outside (0, 10]" in refused(capsys, *argv, "--t-end-s", "0")
+
+
+def test_json_output_keeps_every_digit_the_csv_has(capsys, tmp_path):
+    # pandas' to_json keeps 10 decimal places: a fracture probability of
+    # 1.018e-09 was printed 0.000000001 beside the CSV's full value
+    import json
+
+    import pandas as pd
+
+    argv = ["predict", "--sex", "F", "--height-m", "1.7", "--mass-kg", "59.6",
+            "--velocity-m-s", "0.001"]
+    assert cli.main(argv + ["--output", str(tmp_path / "p.csv")]) == 0
+    capsys.readouterr()
+    assert cli.main(argv + ["--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)[0]
+    written = pd.read_csv(tmp_path / "p.csv").iloc[0]
+    assert 0 < written.fracture_probability < 1e-8
+    for column in ("fracture_probability", "peak_force_N", "velocity_m_s",
+                   "max_compression_m"):
+        assert printed[column] == written[column], column
+    # no NaN in the JSON (not JSON), and the flags stay booleans
+    assert printed["peak_reached"] is True
+
+
+def test_a_posterior_over_the_sampler_s_budget_is_refused_before_it_runs(capsys):
+    # every flag in its range, 64 chains x 200,000 iterations ran for minutes
+    # without a line; the refusal names what would fit
+    from fitting.cli import bayes as cli_bayes
+
+    import pathlib
+
+    targets = pathlib.Path(__file__).resolve().parents[1] / "data" / "calibration_targets.csv"
+    base = ["fit", "--method", "nuts", "--input", str(targets)]
+    err = refused(capsys, *base, "--chains", "4", "--draws", "12000")
+    fit = cli_bayes.MAX_SAMPLER_WORK // (4 * 31) - 300
+    assert f"give at most {fit:,} --draws with these chains and warm-up" in err
+    assert 4 * (300 + fit) * 31 <= cli_bayes.MAX_SAMPLER_WORK < 4 * (301 + fit) * 31
+    assert "fewer --chains or a shorter --warmup" in refused(
+        capsys, *base, "--chains", "64", "--draws", "100000", "--warmup", "100000")

@@ -459,6 +459,25 @@ def test_designs_run_the_steps_asked_and_do_not_call_one_step_converged():
     assert len(r["history"]) == 1 and r["converged"] is False
 
 
+def test_a_design_says_after_its_first_step_how_long_the_run_may_take(capsys, monkeypatch):
+    # 66,000 subjects x 150 steps printed nothing for five minutes: a line came
+    # every tenth of the steps only
+    c = population.cohort(4, seed=3)
+    population.floor_design(c, steps=25, progress=True)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].startswith("floor design: step 1/25, Lagrangian ")
+    assert "min for all 25 steps at that rate)" in lines[0]
+    # then every tenth of the steps (2 of 25) ...
+    assert [line.split(",")[0] for line in lines[1:]] == [
+        f"floor design: step {k}/25" for k in range(2, 26, 2)]
+    # ... or sooner, once PROGRESS_SECONDS have passed since the last line
+    monkeypatch.setattr(population, "PROGRESS_SECONDS", 0.0)
+    population.protector_design(c, steps=20, progress=True)
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(",")[0] for line in lines] == [
+        f"protector design: step {k}/20" for k in range(1, 21)]
+
+
 def test_protector_design_does_not_offer_a_pad_that_bottoms_out():
     # A pad that bottoms out passes its own thickness in the model, so a box
     # reaching down to 1 um and 100 N/m "designed" a pad that lowered the

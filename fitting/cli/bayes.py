@@ -10,7 +10,6 @@ parity plot beside the result; NUTS also the posterior as ArviZ
 InferenceData (netCDF) with az.summary's diagnostics and trace and pair plots.
 """
 
-import json
 import sys
 
 import numpy as np
@@ -32,6 +31,27 @@ MIN_ESS = 400
 # prior's is not identified by the data: the prior decides it.
 PRIOR_LIKE = 0.9
 
+# The sampler's budget: chains x (warm-up + draws) iterations x measurements.
+# The full posterior of the 31 targets (4 x (300 + 1000)) is 161,200 and takes
+# about 14 min in one process on a 2-core machine (docs/calibration.md); this
+# is about nine times that, two hours. Without it, 64 chains of 100,000 draws
+# (each flag in its range) would run for days and hold gigabytes of draws.
+MAX_SAMPLER_WORK = 1_500_000
+
+
+def check_sampler_work(chains, draws, warmup, measurements):
+    """InputError unless chains x (warmup + draws) x measurements fits
+    MAX_SAMPLER_WORK, naming the flags and the most draws that fit."""
+    work = chains * (warmup + draws) * measurements
+    if work > MAX_SAMPLER_WORK:
+        fit = MAX_SAMPLER_WORK // (chains * measurements) - warmup
+        more = (f"at most {fit:,} --draws with these chains and warm-up" if fit >= 1 else
+                "fewer --chains or a shorter --warmup")
+        raise hipjax.InputError(
+            f"--chains {chains} x (--warmup {warmup:,} + --draws {draws:,}) x {measurements} "
+            f"measurements = {work:.3g} over the sampler's budget of {MAX_SAMPLER_WORK:.2g} "
+            f"(about two hours in one process on a 2-core machine): give {more}")
+
 
 def run(args):
     try:
@@ -44,6 +64,9 @@ def run(args):
         print(f"warning: --method {args.method} weighs each measurement by its sd and the "
               "fitted error scales; the `weight` column is used by least squares only",
               file=sys.stderr)
+    if args.method == "nuts":
+        check_sampler_work(args.chains or 4, args.draws or 1000, args.warmup or 300,
+                           len(targets))
     base = hipjax.load_parameter_set(args.parameter_set or "lau2022")
     cal = bayes.prepare(targets, base, law=args.law, contact=args.contact,
                         inputs=bool(args.inputs))
@@ -142,7 +165,7 @@ def run(args):
               "priors_sd": {n: bayes.PRIOR_SD[n] for n in cal.names},
               "targets": int(cal.n_targets), "studies": list(cal.studies),
               "warnings": warnings_,
-              "residuals": json.loads(residuals.to_json(orient="records")),
+              "residuals": io.records(residuals),
               "units": {"stiffness_coefficient": "kN/m (K = a * BMI^b)", "damping": "N s/m"}}
     if post is not None:
         _posterior_parts(report, cal, post, base, args)
@@ -264,14 +287,14 @@ def _posterior_parts(report, cal, post, base, args):
     from fitting.report import draws_table, predictive_check
 
     summary = post.summary
-    report["posterior"] = json.loads(summary.to_json(orient="records"))
+    report["posterior"] = io.records(summary)
     report["diagnostics"] = {"divergences": post.divergences,
                              "max_r_hat": float(summary["r_hat"].max()),
                              "min_ess": float(summary["ess"].min()),
                              "mean_leapfrog_steps": post.mean_leapfrog_steps,
                              "sampling_time_s": post.sampling_time_s,
                              "wall_time_s": post.wall_time_s}
-    report["checks"] = json.loads(predictive_check(cal, post).to_json(orient="records"))
+    report["checks"] = io.records(predictive_check(cal, post))
     theta = bayes.theta_draws(post)
     saved = {k: post.flat(k) for k in ("sigma_model", "tau")}
     frame = draws_table(cal, theta, saved, np.median(theta, axis=0))
@@ -284,9 +307,8 @@ def _posterior_parts(report, cal, post, base, args):
     nc = beside(args.output, ".posterior.nc")
     io.write_atomic(nc, lambda tmp: idata.to_netcdf(tmp))
     io.announce(nc, "the posterior (ArviZ InferenceData)")
-    report["az_summary"] = json.loads(az.summary(idata, var_names=list(cal.names)).reset_index()
-                                      .rename(columns={"index": "parameter"})
-                                      .to_json(orient="records"))
+    report["az_summary"] = io.records(az.summary(idata, var_names=list(cal.names)).reset_index()
+                                      .rename(columns={"index": "parameter"}))
     import matplotlib.pyplot as plt
 
     from hipjax import plots

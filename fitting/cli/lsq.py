@@ -132,7 +132,7 @@ def run(args):
         "ci95": {k: [_finite(v) for v in ci[k]] for k in names},
         "identified": identified,
         "warnings": warnings,
-        "residuals": json.loads(residuals.to_json(orient="records")),
+        "residuals": io.records(residuals),
         "loss": result.loss,
         "converged": result.converged,
         "message": result.message,

@@ -302,7 +302,9 @@ def note(text):
 def print_table(frame, args, text=None):
     """The table as JSON records with --json, else as text."""
     if getattr(args, "json", False):
-        print(frame.to_json(orient="records", indent=1))
+        from hipjax import io
+
+        print(json.dumps(io.records(frame), indent=1))
     else:
         print(text if text is not None else frame.to_string(index=False))
 

@@ -50,7 +50,8 @@ def add(sub, sets):
                    help="random seed of the default cohort")
     d.add_argument("--output", help="JSON file to write")
     d.add_argument("--json", action="store_true", help="print the result as JSON")
-    d.add_argument("--plot", help="figure (.png, .pdf or .svg) of the Lagrangian over the optimiser's steps")
+    d.add_argument("--plot", help="figure (.png, .pdf or .svg) of the Lagrangian over the "
+                   "optimiser's steps")
     c.add_law_flags(d)
     d.set_defaults(func=run)
 

@@ -61,9 +61,10 @@ def add(sub, sets):
                         "run with each")
     c.add_pad_flags(p, "a custom protector, run beside the --protector ones (add "
                        "--protector none for the bare cohort too)")
-    p.add_argument("--plot", help="figure (.png, .pdf or .svg): violin plot of the peaks per floor (and protector)")
-    p.add_argument("--risk-plot", help="figure (.png, .pdf or .svg) of the fracture probability against BMI, by floor "
-                   "and protector")
+    p.add_argument("--plot", help="figure (.png, .pdf or .svg): violin plot of the peaks per "
+                   "floor (and protector)")
+    p.add_argument("--risk-plot", help="figure (.png, .pdf or .svg) of the fracture probability "
+                   "against BMI, by floor and protector")
     p.add_argument("--coordinator", default=c.default("127.0.0.1:47701"),
                    help="multi-host: address of process 0 (host:port)")
     p.add_argument("--num-processes", type=c.number(1, 1024, integer=True), default=1,

@@ -100,8 +100,8 @@ def add(sub, sets):
                    "subject flags then do not apply")
     p.add_argument("--output", help="CSV to write: input columns, values used, results")
     p.add_argument("--json", action="store_true", help="print JSON records")
-    p.add_argument("--plot", help=f"figure (.png, .pdf or .svg) of the force-time curves (the first {PLOT_ROWS} "
-                   "subjects)")
+    p.add_argument("--plot", help="figure (.png, .pdf or .svg) of the force-time curves (the "
+                   f"first {PLOT_ROWS} subjects)")
     p.add_argument("--curves", help="CSV of every row's force-time curve from the same run "
                    "as the table, in long format (columns row, counted from 1 in the "
                    "input's order as in the warnings, time_s, force_N, compression_m, "
@@ -116,8 +116,10 @@ def add(sub, sets):
                    help="largest time step in s (5e-5 if not given)")
     p.add_argument("--t-end-s", dest="t_end_s", type=c.number(0.0, 10.0, lo_open=True),
                    default=None,
-                   help="simulated time in s, for a peak the default end does not confirm "
-                        "(each row's own bound past its maximum compression if not given)")
+                   help="simulated time in s, for a peak the default end does not confirm, "
+                        "rounded up to whole blocks of 256 time steps (12.8 ms at the default "
+                        "step; each row's own bound past its maximum compression if not "
+                        "given)")
     p.add_argument("--scheme", default="monolithic", choices=["monolithic", "partitioned"],
                    type=str.lower, help="Newmark update: both masses together, or the paper's "
                    "order")
@@ -222,7 +224,11 @@ def run(args):
     if args.output:
         c.write_csv(out, args.output, f"{len(out)} row{'' if len(out) == 1 else 's'}")
     if args.json:  # with --output too, as every command's --json
-        print(out.to_json(orient="records", indent=1))
+        import json
+
+        from hipjax import io
+
+        print(json.dumps(io.records(out), indent=1))
     elif args.output:
         pass  # the table is in the file
     elif len(out) == 1:

@@ -44,8 +44,8 @@ def add(sub, sets):
                    help="random seed of the default cohort")
     e.add_argument("--output", help="JSON file to write")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
-    e.add_argument("--plot", help="figure (.png, .pdf or .svg): the grid's map with both optima (with --grid), "
-                   "else the objective by step")
+    e.add_argument("--plot", help="figure (.png, .pdf or .svg): the grid's map with both optima "
+                   "(with --grid), else the objective by step")
     c.add_law_flags(e)
     e.set_defaults(func=run)
 

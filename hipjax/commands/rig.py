@@ -25,7 +25,8 @@ def add(sub, sets):
                    default=0.0, help="the rig pelvis's damping (N s/m; an assumption)")
     t.add_argument("--output", help="CSV of the results per protector")
     t.add_argument("--json", action="store_true", help="print the results as JSON")
-    t.add_argument("--plot", help="figure (.png, .pdf or .svg) of the force-time curves, with the unprotected rig")
+    t.add_argument("--plot", help="figure (.png, .pdf or .svg) of the force-time curves, with "
+                   "the unprotected rig")
     t.set_defaults(func=run)
 
 

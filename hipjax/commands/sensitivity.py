@@ -17,7 +17,8 @@ def add(sub, sets):
                    "not apply")
     s.add_argument("--output", help="CSV to write (one row per subject and quantity)")
     s.add_argument("--json", action="store_true", help="print the mean elasticities as JSON")
-    s.add_argument("--plot", help="figure (.png, .pdf or .svg): tornado plot of the mean elasticities")
+    s.add_argument("--plot", help="figure (.png, .pdf or .svg): tornado plot of the mean "
+                   "elasticities")
     s.add_argument("--parameter-set", default=None, help=sets)
     s.add_argument("--protector", default=None, type=c.protector_name("none", "custom"),
                    help="a protector of data/protector_models.csv for rows without a "
