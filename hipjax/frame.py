@@ -57,6 +57,8 @@ BMI_RANGE = (17.0, 38.0)
 # assumption of hipjax; the Table 1 lines would give, e.g., 4.4 m of tissue at
 # BMI 1150). Between it and BMI_RANGE a row is computed and flagged.
 BMI_LIMITS = (10.0, 80.0)
+# the inputs a BMI error names (either may be the wrong one)
+BMI_COLUMNS = "height_m/mass_kg"
 
 SEXES = {"f": "F", "female": "F", "m": "M", "male": "M"}
 
@@ -141,12 +143,21 @@ def _numbers(frame, column, source):
     if not ok.all():
         i = int(np.argmax(~ok))
         bracket = "(" if open_low else "["
-        hint = ""
-        if column.endswith("_m") and high < values[i] <= 1000 * high:
-            hint = " (in cm or mm? give metres)"
+        hint = unit_hint(column, values[i], high)
         raise InputError(f"{values[i]:.12g} is outside the valid range {bracket}{low:g}, "
                          f"{high:g}]{hint}", source=source, row=i + 1, column=column)
     return values, given
+
+
+def unit_hint(column, value, high):
+    """A hint where a value over its range looks like one in a smaller unit
+    (a height in cm, a mass in grams): up to 1000 times the range's top."""
+    if high < value <= 1000 * high:
+        if column.endswith("_m"):
+            return " (in cm or mm? give metres)"
+        if column.endswith("_kg"):
+            return " (in grams? give kilograms)"
+    return ""
 
 
 class ExtraColumnsWarning(UserWarning):
@@ -595,6 +606,12 @@ def _check_tissue(subjects, bmi, params, source):
         "thickness_slope_mm", "thickness_intercept_mm", "stiffness_coefficient_kN_per_m",
         "stiffness_exponent")})
     stt = np.asarray(tissue.thickness_m(sex, bmi, host))
+    extreme = (bmi < BMI_LIMITS[0]) | (bmi > BMI_LIMITS[1])
+    if extreme.any():
+        i = int(np.argmax(extreme))
+        raise InputError(f"BMI {bmi[i]:.1f} kg/m^2 (mass / height^2) is outside the range "
+                         f"hipjax accepts, [{BMI_LIMITS[0]:g}, {BMI_LIMITS[1]:g}]",
+                         source=source, row=i + 1, column=BMI_COLUMNS)
     no_tissue = (stt <= 0) & ~subjects.has_tissue_thickness
     if no_tissue.any():
         i = int(np.argmax(no_tissue))
@@ -604,13 +621,7 @@ def _check_tissue(subjects, bmi, params, source):
         raise InputError(
             f"BMI {bmi[i]:.2f} gives soft tissue thickness {1e3 * stt[i]:.1f} mm <= 0 for sex "
             f"{s} (the Table 1 line needs BMI > {low:.2f}); give tissue_thickness_m to override",
-            source=source, row=i + 1, column="mass_kg")
-    extreme = (bmi < BMI_LIMITS[0]) | (bmi > BMI_LIMITS[1])
-    if extreme.any():
-        i = int(np.argmax(extreme))
-        raise InputError(f"BMI {bmi[i]:.1f} kg/m^2 (mass / height^2) is outside the range "
-                         f"hipjax accepts, [{BMI_LIMITS[0]:g}, {BMI_LIMITS[1]:g}]",
-                         source=source, row=i + 1, column="mass_kg")
+            source=source, row=i + 1, column=BMI_COLUMNS)
     # A factor scales the set's stiffness; with a given stiffness it would be
     # ambiguous (is the given one the stiffness meant?). predict's output
     # holds the stiffness used beside the factor: read back, given_inputs

@@ -266,7 +266,7 @@ def sobol_bars(table, *, title="Sobol indices of the peak force"):
         err = np.vstack([table[key] - table[f"{key}_low"], table[f"{key}_high"] - table[key]])
         ax.bar(x + offset, table[key], 0.4, yerr=np.maximum(err, 0), capsize=3, label=label)
     ax.set_xticks(x, table["input"], rotation=30, ha="right")
-    ax.set_ylabel("Sobol index")
+    ax.set_ylabel("Sobol index (error bars: 95 % bootstrap\ninterval over the base samples)")
     _title(ax, title)
     ax.legend()
     ax.grid(alpha=0.3, axis="y")

@@ -263,7 +263,8 @@ def main(out_dir="reproduce_out", as_json=False, parameter_set=None):
     plots.save(plots.attenuation_bars(
         list(t4.floor), {"paper": t4.paper_attenuation_pct.to_numpy(),
                          "hipjax": t4.hipjax_attenuation_pct.to_numpy()},
-        t4[["experiment_attenuation_low_pct", "experiment_attenuation_high_pct"]].to_numpy()),
+        t4[["experiment_attenuation_low_pct", "experiment_attenuation_high_pct"]].to_numpy(),
+        title="Table 4: attenuation of the Case 3 subject's peak against the rigid floor"),
         out / "attenuation.png")
     _say("[4/4] tables and report ...")
     s = summary(t3, t4)

@@ -41,6 +41,11 @@ def one(**changes):
     ({"body_mass_kg": 60.0}, ["did you mean 'mass_kg'"]),
     # Male STT line 3.8429 BMI - 45.254 <= 0 below BMI 11.78
     ({"mass_kg": 33.0}, ["soft tissue thickness", "BMI > 11.78", "row 1"]),
+    # a BMI below hipjax's range is refused as such, not as a thickness that a
+    # BMI of 11.78 would mend (and that range then refuses); both inputs named
+    ({"height_m": 1.7, "mass_kg": 10.0001}, ["BMI 3.5", "[10, 80]", "height_m/mass_kg"]),
+    # a mass in grams is asked about, as a height in cm is
+    ({"mass_kg": 59600.0}, ["(10, 300]", "in grams? give kilograms"]),
 ])
 def test_bad_input(changes, words):
     with pytest.raises(hipjax.InputError) as err:
@@ -135,7 +140,7 @@ def test_bad_options():
     # the text 'nan' is not an empty cell
     ({"velocity_m_s": "nan"}, ["velocity_m_s", "'nan' is not a number"]),
     # BMI 1150 (1.0 m, 1150 kg would be refused by mass; 0.5 m is below height)
-    ({"height_m": 1.0, "mass_kg": 115.0}, ["BMI 115.0", "[10, 80]", "mass_kg"]),
+    ({"height_m": 1.0, "mass_kg": 115.0}, ["BMI 115.0", "[10, 80]", "height_m/mass_kg"]),
     # lighter than air
     ({"floor": "custom", "floor_stiffness_N_per_m": 1e5, "floor_thickness_m": 0.02,
       "floor_density_kg_per_m3": 1e-3}, ["floor_density_kg_per_m3", "valid range"]),

@@ -345,3 +345,15 @@ def test_a_posterior_over_the_sampler_s_budget_is_refused_before_it_runs(capsys)
     assert 4 * (300 + fit) * 31 <= cli_bayes.MAX_SAMPLER_WORK < 4 * (301 + fit) * 31
     assert "fewer --chains or a shorter --warmup" in refused(
         capsys, *base, "--chains", "64", "--draws", "100000", "--warmup", "100000")
+
+
+def test_a_one_subject_flag_in_the_wrong_unit_is_asked_about(capsys):
+    # the CSV's refusal asked "in cm or mm?"; the flag's did not
+    base = ["predict", "--sex", "F"]
+    assert refused(capsys, *base, "--height-m", "170", "--mass-kg", "60").endswith(
+        "170 is outside (0.5, 2.5] (in cm or mm? give metres)")
+    assert refused(capsys, *base, "--height-m", "1.7", "--mass-kg", "60000").endswith(
+        "60000 is outside (10, 300] (in grams? give kilograms)")
+    # a BMI names both inputs (either may be the wrong one)
+    assert "--height-m/--mass-kg: BMI 240.0" in refused(capsys, *base, "--height-m", "0.50001",
+                                                          "--mass-kg", "60")

@@ -102,9 +102,11 @@ def only_without_input(args, *names):
                          "only, and --input gives the cohort (put it in the CSV's columns)")
 
 
-def number(lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False):
+def number(lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False, column=None):
     """An argparse type: a finite number (a whole one with integer) in
-    [lo, hi] (open where said); argparse names the flag in the error."""
+    [lo, hi] (open where said); argparse names the flag in the error.
+    column: the input's name, for a unit hint on a value above the range
+    (hipjax.frame.unit_hint)."""
     left, right = "(" if lo_open else "[", ")" if hi_open else "]"
     valid = (f"{left}{'-inf' if lo is None else f'{lo:g}'}, "
              f"{'inf' if hi is None else f'{hi:g}'}{right}")
@@ -123,7 +125,12 @@ def number(lo=None, hi=None, *, lo_open=False, hi_open=False, integer=False):
         below = lo is not None and (value <= lo if lo_open else value < lo)
         above = hi is not None and (value >= hi if hi_open else value > hi)
         if below or above:
-            raise argparse.ArgumentTypeError(f"{text} is outside {valid}")
+            hint = ""
+            if above and column is not None:
+                from hipjax.frame import unit_hint
+
+                hint = unit_hint(column, value, hi)
+            raise argparse.ArgumentTypeError(f"{text} is outside {valid}{hint}")
         return value
     parse.__name__ = "integer" if integer else "number"
     parse.valid = ("whole number in " if integer else "") + valid

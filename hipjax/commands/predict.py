@@ -19,7 +19,7 @@ def _subject_flags():
 
     def num(column):
         lo, hi, open_lo = frame.RANGES[column]
-        return c.number(lo, hi, lo_open=open_lo)
+        return c.number(lo, hi, lo_open=open_lo, column=column)
 
     return [
         ("sex", str, "M or F"),
@@ -179,7 +179,8 @@ def flag_errors():
         yield
     except InputError as err:
         if err.source == "flags" and err.column:
-            raise InputError(f"{c.flag(err.column)}: {err.detail}") from None
+            names = "/".join(c.flag(name) for name in err.column.split("/"))
+            raise InputError(f"{names}: {err.detail}") from None
         if err.source == "flags":
             raise InputError(err.detail) from None
         raise
