@@ -165,9 +165,16 @@ def test_predict_writes_the_curves_of_the_run_the_table_reports(tmp_path, capsys
     assert "protector" in rows[0].split() and "Hipsaver" in rows[3] and "none" in rows[1]
     # a plot of fewer rows than the table says so
     monkeypatch.setattr(predict_command, "PLOT_ROWS", 2)
+    from hipjax import plots
+
+    titles, real = [], plots.force_time
+    monkeypatch.setattr(plots, "force_time", lambda curves, **kw: titles.append(kw["title"])
+                        or real(curves, **kw))
     code, _, err = call(capsys, "predict", "--input", str(src), "--plot", str(png))
     assert code == 0 and f"wrote the curves of the first 2 of 3 rows (--curves writes all) " \
         f"to {png}" in err
+    # ... and the figure too (stderr only, before)
+    assert titles[0].endswith(", the first 2 of 3 rows")
     for r, g in c.groupby("row"):
         # One sample per step of the batch (finer rows strided to it).
         dt = g.time_s.iloc[1]

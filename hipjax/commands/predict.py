@@ -301,10 +301,11 @@ def _plot(frame, out, run_options, path, curves=None):
     # the legend gives the table's peak (the curve is sampled at the base step,
     # a row may have run finer)
     drawn = curves.row.nunique()
+    title = f"Hip force in a sideways fall ({_model_caption(shown)})" + (
+        "" if drawn == len(out) else f", the first {drawn} of {len(out)} rows")
     c.save_plot(plots.force_time([(label[i], g.time_s, g.force_N,
                                    (out.time_to_peak_s.iloc[i], out.peak_force_N.iloc[i]))
-                                  for i, g in curves.groupby("row")],
-                                 title=f"Hip force in a sideways fall ({_model_caption(shown)})"),
+                                  for i, g in curves.groupby("row")], title=title),
                 path,
                 None if drawn == len(out) else
                 f"the curves of the first {drawn} of {len(out)} rows (--curves writes all)")
