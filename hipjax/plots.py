@@ -19,22 +19,39 @@ def _title(ax, text, width=TITLE_WIDTH):
 # its curves (the curves run to the longest row's end time; a row's force is 0
 # once it has left the floor).
 TIME_MARGIN = 1.15
+# A curve's force counts as on above this share of its largest.
+LOADED_SHARE = 1e-3
 
 
-def force_time(curves, *, title="Hip force in a sideways fall"):
+def force_time(curves, *, title="Hip force in a sideways fall", displacements=None):
     """curves: list of (label, time_s, force_N), or (label, time_s, force_N,
     (time_to_peak_s, peak_N)) to mark a peak found elsewhere (predict's, from
     its own step, which the sampled curve may step over). The peak of each
     (else the curve's largest force) is marked, and its value and time are in
     the legend (labels beside close peaks would overlap). The time axis ends
-    TIME_MARGIN past the last nonzero force of any curve."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    last, end = 0.0, 0.0
+    TIME_MARGIN past the last force of any curve (above LOADED_SHARE of its
+    largest).
+
+    displacements: for each curve, a dict of what else to draw below the
+    force, in m: "tissue" (the compression over the trochanter), "pad" (the
+    protector's compression), "floor" (the floor's deflection), drawn while
+    the curve's force is on; a quantity that is 0 for every curve is left
+    out."""
+    panels = 1 if displacements is None else 2
+    fig, axes = plt.subplots(panels, 1, figsize=(6.4, 4.2 if panels == 1 else 6.6),
+                             sharex=True, squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 2][:panels]})
+    ax = axes[0, 0]
+    last, end, colours, loaded = 0.0, 0.0, [], []
     for label, t, f, *peak in curves:
         t, f = np.asarray(t), np.asarray(f)
         end = max(end, float(t.max(initial=0.0)))
-        if np.any(f > 0):
-            last = max(last, float(t[f > 0].max()))
+        # on: above a thousandth of the curve's largest force (a padded row's
+        # force from the body's motion leaves round-off once it has unloaded)
+        on = f > LOADED_SHARE * f.max(initial=0.0)
+        loaded.append(t <= (float(t[on].max()) if np.any(on) else 0.0))
+        if np.any(on):
+            last = max(last, float(t[on].max()))
         if peak:
             t_peak, f_peak = (float(x) for x in peak[0])
         else:
@@ -42,13 +59,31 @@ def force_time(curves, *, title="Hip force in a sideways fall"):
             t_peak, f_peak = float(t[i]), float(f[i])
         (line,) = ax.plot(1e3 * t, f, label=f"{label}: {f_peak:.0f} N at {1e3 * t_peak:.1f} ms")
         ax.plot(1e3 * t_peak, f_peak, "o", color=line.get_color())
-    if last > 0:
-        ax.set_xlim(0.0, 1e3 * min(end, TIME_MARGIN * last))
-    ax.set_xlabel("time from first contact (ms)")
+        colours.append(line.get_color())
     ax.set_ylabel("hip force (N)")
     _title(ax, title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    if displacements is not None:
+        low = axes[1, 0]
+        styles = {"tissue": ("-", "tissue compression"), "pad": ("--", "pad compression"),
+                  "floor": (":", "floor deflection")}
+        for key, (style, name) in styles.items():
+            if not any(np.any(np.asarray(d.get(key, 0.0)) != 0) for d in displacements):
+                continue
+            for (_, t, *_), d, colour, on in zip(curves, displacements, colours, loaded):
+                if key in d and np.any(np.asarray(d[key]) != 0):
+                    # while the hip is loaded: after that the "compression" is
+                    # the gap of a body moving away
+                    low.plot(1e3 * np.asarray(t)[on], 1e3 * np.asarray(d[key])[on], style,
+                             color=colour, lw=1.2)
+            low.plot([], [], style, color="0.3", label=name)
+        low.set_ylabel("displacement while loaded (mm)")
+        low.grid(alpha=0.3)
+        low.legend(fontsize=8)
+    if last > 0:
+        ax.set_xlim(0.0, 1e3 * min(end, TIME_MARGIN * last))
+    axes[-1, 0].set_xlabel("time from first contact (ms)")
     fig.tight_layout()
     return fig
 

@@ -1,6 +1,7 @@
 """The figures' own logic, on curves and results made here (no simulation)."""
 
 import numpy as np
+import pytest
 
 from hipjax import plots
 
@@ -12,9 +13,16 @@ def test_a_force_time_axis_ends_shortly_after_the_last_force():
     f1 = np.where(t < 0.05, np.sin(np.pi * t / 0.05), 0.0) * 3000.0
     f2 = np.where(t < 0.08, np.sin(np.pi * t / 0.08), 0.0) * 2000.0
     fig = plots.force_time([("a", t, f1), ("b", t, f2)])
-    last = t[f2 > 0].max()
-    assert fig.axes[0].get_xlim() == (0.0, 1e3 * plots.TIME_MARGIN * last)
+    last = t[f2 > plots.LOADED_SHARE * f2.max()].max()
+    assert 0.079 < last < 0.08
+    # (to rounding: the limit is formed as 1e3 * (margin * last))
+    assert fig.axes[0].get_xlim() == pytest.approx((0.0, 1e3 * plots.TIME_MARGIN * last),
+                                                   rel=1e-15)
     plots.plt.close(fig)
+    # a padded row's force from the body's motion leaves round-off after it
+    # has unloaded: not a force that holds the axis open
+    fig = plots.force_time([("a", t, f1 + np.where(t >= 0.05, 1e-10, 0.0))])
+    assert fig.axes[0].get_xlim()[1] < 1e3 * plots.TIME_MARGIN * 0.05
     # a curve still loaded at its end keeps the whole axis (no margin past the data)
     fig = plots.force_time([("c", t, 1000.0 + t)])
     assert fig.axes[0].get_xlim()[1] == 1e3 * t.max()
@@ -45,4 +53,21 @@ def test_the_design_map_names_the_reference_without_a_pad():
     legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert legend == ["grid best (0.2000)", "gradient optimum (0.2000)",
                       "without a pad: 0.4520"]
+    plots.plt.close(fig)
+
+
+def test_the_displacements_are_drawn_while_the_hip_is_loaded():
+    # below the forces: the tissue's, the pad's and the floor's, each while its
+    # curve's force is on (after it, the tissue's "compression" is the gap of a
+    # body moving away, and ran to -100 mm); a quantity 0 everywhere is left out
+    t = np.linspace(0.0, 0.18, 1801)
+    f = np.where(t < 0.05, np.sin(np.pi * t / 0.05), 0.0) * 3000.0
+    tissue = 0.04 * np.sin(np.pi * t / 0.06)
+    fig = plots.force_time([("a", t, f)], displacements=[
+        {"tissue": tissue, "pad": 0.0 * t, "floor": 0.0 * t}])
+    low = fig.axes[1]
+    (drawn,) = [line for line in low.get_lines() if len(line.get_xdata())]
+    assert drawn.get_xdata().max() == 1e3 * t[f > plots.LOADED_SHARE * f.max()].max()
+    assert drawn.get_ydata().min() >= 0
+    assert [x.get_text() for x in low.get_legend().get_texts()] == ["tissue compression"]
     plots.plt.close(fig)

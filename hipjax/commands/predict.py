@@ -305,7 +305,11 @@ def _plot(frame, out, run_options, path, curves=None):
         "" if drawn == len(out) else f", the first {drawn} of {len(out)} rows")
     c.save_plot(plots.force_time([(label[i], g.time_s, g.force_N,
                                    (out.time_to_peak_s.iloc[i], out.peak_force_N.iloc[i]))
-                                  for i, g in curves.groupby("row")], title=title),
+                                  for i, g in curves.groupby("row")], title=title,
+                                 displacements=[{"tissue": g.compression_m,
+                                                 "pad": g.protector_compression_m,
+                                                 "floor": g.floor_displacement_m}
+                                                for _, g in curves.groupby("row")]),
                 path,
                 None if drawn == len(out) else
                 f"the curves of the first {drawn} of {len(out)} rows (--curves writes all)")
