@@ -254,7 +254,7 @@ def predict(frame, *, dt=None, scheme=options.SCHEME, dtype="float64", gradients
                                                     runner.cast(inputs, jnp.float64),
                                                     spring_law), float)
     _validity_flags(flags, inputs, subjects, res, tissue_d, spring_law, change)
-    if dtype == "float32" and pads is not None:
+    if _dtype_name(dtype) == "float32" and pads is not None:
         # float32 holds bare rows and the catalogue's pads to 1e-4 of
         # float64, not every custom pad (up to 4e-3 on random ones:
         # docs/numerics.md)

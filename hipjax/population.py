@@ -46,11 +46,12 @@ def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
     in 10,000 at 15); mass = BMI height^2."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ValueError(f"n {n!r} must be a whole number >= 0 (the cohort's size)")
-    if not 0 <= male_fraction <= 1:
-        raise ValueError(f"male_fraction {male_fraction!r} must be in [0, 1]")
+    if isinstance(male_fraction, bool) or not isinstance(male_fraction, (int, float, np.number)) \
+            or not 0 <= male_fraction <= 1:
+        raise ValueError(f"male_fraction {male_fraction!r} must be a number in [0, 1]")
     if str(fall).lower() not in fall_model.FALLS:
         raise ValueError(f"fall {fall!r} must be one of {list(fall_model.FALLS)}")
-    spec = spec or DEFAULT_COHORT
+    spec = _check_spec(spec or DEFAULT_COHORT)
     rng = np.random.default_rng(seed)
     sex = np.where(rng.uniform(size=n) < male_fraction, "M", "F")
     height = np.empty(n)
@@ -63,6 +64,28 @@ def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
         bmi = (bmi_median * np.exp(BMI_LOG_SD * rng.standard_normal(idx.sum()))).clip(*BMI_CLIP)
         height[idx], mass[idx] = h, bmi * h**2
     return pd.DataFrame({"sex": sex, "height_m": height, "mass_kg": mass, "fall": fall})
+
+
+def _check_spec(spec):
+    """A cohort spec as DEFAULT_COHORT's: for each of M and F, height_m (mean,
+    SD) in m with the mean in 1.3-2.1 and SD >= 0, and mass_kg > 0 (the median
+    body's); ValueError naming the entry otherwise (a negative mass gave BMI
+    15 bodies, clipped, without a word)."""
+    example = "{'M': {'height_m': (1.757, 0.07), 'mass_kg': 88.8}, 'F': {...}}"
+    for s in ("M", "F"):
+        entry = spec.get(s) if isinstance(spec, dict) else None
+        try:
+            mean, sd = (float(v) for v in entry["height_m"])
+            mass = float(entry["mass_kg"])
+        except (TypeError, KeyError, ValueError):
+            raise ValueError(f"spec[{s!r}] must give height_m (mean, SD) and mass_kg, as "
+                             f"{example}; got {entry!r}") from None
+        if not (1.3 <= mean <= 2.1 and 0 <= sd < np.inf):
+            raise ValueError(f"spec[{s!r}]['height_m'] ({mean:g}, {sd:g}): the mean must be "
+                             "in 1.3-2.1 m (the heights' clip) and the SD >= 0")
+        if not 0 < mass < np.inf:
+            raise ValueError(f"spec[{s!r}]['mass_kg'] {mass:g} must be a mass above 0 kg")
+    return spec
 
 
 def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None,
@@ -84,6 +107,7 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     floor_contact_area_m2: predict's columns), labelled "custom".
     source: the frame's name in its errors and warnings (a file's path, say).
     """
+    frame = _frame.as_frame(frame)
     _frame.refuse_protectors(frame, "peaks_by_floor runs the cohort under its `protectors` "
                                     "argument; give the pads there", source=source)
     if isinstance(floors, str):
@@ -96,6 +120,8 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     floors = floors or list(data.load_floors().floor)
     custom = {f[0]: dict(f[1]) for f in floors if not isinstance(f, str)}
     floors = [f if isinstance(f, str) else f[0] for f in floors]
+    _refuse_repeats(floors, "floors", "a custom floor is labelled 'custom': run each "
+                    "custom floor in a call of its own")
     if "floor" in frame.columns:
         warnings.warn(f"{source}: its floor column is replaced: the cohort runs on each of "
                       f"{list(floors)}", StudyWarning, stacklevel=2)
@@ -104,6 +130,7 @@ def peaks_by_floor(frame, floors=None, *, protectors=("none",), threshold_N=None
     protectors = list(protectors or ["none"])
     # a protector is a catalogue name, or (label, {field: value}) for a custom pad
     labels = [p if isinstance(p, str) else p[0] for p in protectors]
+    _refuse_repeats(labels, "protectors", "give each custom pad a label of its own")
     show = devices.shows_progress(progress)
     strength = risk.strength()
     rows, peaks = [], {}
@@ -190,6 +217,56 @@ def _open_gain(simulate, z, lo, hi, limit, scale):
 
 class StudyWarning(UserWarning):
     """Some of a study's subjects have results predict would flag."""
+
+
+def _bounds(bounds, name, unit):
+    """(low, high) as floats with 0 < low < high, else ValueError."""
+    try:
+        low, high = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} {bounds!r} must be two numbers (low, high) in {unit}") from None
+    if not (0 < low < high < np.inf):
+        raise ValueError(f"{name} {bounds} must be 0 < low < high (in {unit}, finite)")
+    return low, high
+
+
+def _check_run(steps, learning_rate, start, bounds, names, minimum_steps):
+    """The optimiser's settings: whole steps >= minimum_steps, a finite
+    positive learning rate, and a start (if given) within the bounds (a start
+    outside was returned as the design with steps=0, a negative one as NaN)."""
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) \
+            or steps < minimum_steps:
+        raise ValueError(f"steps {steps!r} must be a whole number of at least {minimum_steps}")
+    if isinstance(learning_rate, bool) or not (np.isfinite(learning_rate)
+                                               and learning_rate > 0):
+        raise ValueError(f"learning_rate {learning_rate!r} must be a finite number above 0")
+    if start is not None:
+        try:
+            values = [float(v) for v in start]
+        except (TypeError, ValueError):
+            values = None
+        if values is None or len(values) != 2:
+            raise ValueError(f"start {start!r} must be ({names[0]}, {names[1]})")
+        for value, (low, high), name in zip(values, bounds, names):
+            if not low <= value <= high:
+                raise ValueError(f"start's {name} {value:g} is outside its bounds "
+                                 f"[{low:g}, {high:g}]")
+
+
+def _ignored_floor(frame, what, source):
+    if "floor" in getattr(frame, "columns", ()):
+        warnings.warn(f"{source}: its floor column is not used: {what}", StudyWarning,
+                      stacklevel=3)
+
+
+def _refuse_repeats(names, what, advice):
+    """ValueError where a name is given twice: the summary's rows and the
+    peaks are keyed by name (the second would hide the first)."""
+    seen = [str(n).lower() for n in names]
+    twice = sorted({n for n in seen if seen.count(n) > 1})
+    if twice:
+        raise ValueError(f"{what}: {twice} given more than once; the summary and the peaks "
+                         f"are keyed by name, so one would hide the other ({advice})")
 
 
 def _model_flags(res, inputs, subjects, law):
@@ -318,10 +395,12 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     only).
     source: the frame's name in its errors and warnings (a file's path, say).
     """
-    if not (0 < stiffness_bounds[0] < stiffness_bounds[1]):
-        raise ValueError(f"stiffness_bounds {stiffness_bounds} must be 0 < low < high (N/m)")
-    if not (0 < thickness_bounds[0] < thickness_bounds[1]):
-        raise ValueError(f"thickness_bounds {thickness_bounds} must be 0 < low < high (m)")
+    frame = _frame.as_frame(frame)
+    stiffness_bounds = _bounds(stiffness_bounds, "stiffness_bounds", "N/m")
+    thickness_bounds = _bounds(thickness_bounds, "thickness_bounds", "m")
+    _check_run(steps, learning_rate, start, (stiffness_bounds, thickness_bounds),
+               ("stiffness", "thickness"), minimum_steps=0)
+    _ignored_floor(frame, "floor_design runs every subject on the designed floor", source)
     if objective not in ("mean", "quantile"):
         raise ValueError(f"objective '{objective}' must be 'mean' or 'quantile'")
     if objective == "quantile" and not 0 < quantile < 1:
@@ -478,7 +557,14 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
 
 def risk_frame(frame, peaks):
     """A long DataFrame (bmi_kg_per_m2, floor, protector, peak_force_N,
-    fracture_probability) of peaks_by_floor's peaks, for plots.risk_by_bmi."""
+    fracture_probability) of peaks_by_floor's peaks, for plots.risk_by_bmi.
+    `frame` is the cohort peaks_by_floor ran, in the same order: each row's
+    BMI goes with the peak at its position."""
+    frame = _frame.as_frame(frame)
+    for key, p in peaks.items():
+        if np.shape(p) != (len(frame),):
+            raise ValueError(f"risk_frame: the peaks of {key!r} are {np.size(p)} for a frame "
+                             f"of {len(frame)} rows; give the frame peaks_by_floor ran")
     bmi = np.asarray(frame.mass_kg, float) / np.asarray(frame.height_m, float) ** 2
     strength = risk.strength()
     parts = []
@@ -536,10 +622,19 @@ def protector_design(frame, *, floor="rigid", thickness_bounds=(0.004, 0.02),
     the grid entries when asked for.
     source: the frame's name in its errors and warnings (a file's path, say).
     """
-    if not (0 < thickness_bounds[0] < thickness_bounds[1]):
-        raise ValueError(f"thickness_bounds {thickness_bounds} must be 0 < low < high (m)")
-    if not (0 < stiffness_bounds[0] < stiffness_bounds[1]):
-        raise ValueError(f"stiffness_bounds {stiffness_bounds} must be 0 < low < high (N/m)")
+    frame = _frame.as_frame(frame)
+    thickness_bounds = _bounds(thickness_bounds, "thickness_bounds", "m")
+    stiffness_bounds = _bounds(stiffness_bounds, "stiffness_bounds", "N/m")
+    _check_run(steps, learning_rate, start, (thickness_bounds, stiffness_bounds),
+               ("thickness", "stiffness"), minimum_steps=1)
+    if grid is not None and not (
+            isinstance(grid, (tuple, list)) and len(grid) == 2
+            and all(isinstance(g, (int, np.integer)) and not isinstance(g, bool) and g >= 2
+                    for g in grid)):
+        raise ValueError(f"grid {grid!r} must be (n_thickness, n_stiffness), two whole "
+                         "numbers of at least 2")
+    _ignored_floor(frame, f"protector_design runs every subject on its `floor` ({floor!r})",
+                   source)
     known = protector.catalogue()
     name = {k.lower(): k for k in known}.get(str(like).lower())
     if name is None:

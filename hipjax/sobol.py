@@ -106,13 +106,22 @@ def indices(f, distributions, n, *, seed=0, bootstrap=200):
         raise ValueError(f"bootstrap must be a whole number of at least 1, not {bootstrap!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a whole number of at least 0, not {seed!r}")
+    check(distributions)
     rng = np.random.default_rng(seed)
     names = list(distributions)
     d = len(names)
     a = sample(distributions, n, rng)
     b = sample(distributions, n, rng)
-    fa, fb = (np.asarray(f(x), float) for x in (a, b))
-    fab = np.stack([np.asarray(f(np.where(np.arange(d) == i, b, a)), float) for i in range(d)])
+
+    def evaluate(x):
+        y = np.asarray(f(x), float)
+        if y.shape != (len(x),):
+            raise ValueError(f"f must return one number per row of its ({len(x)}, {d}) input "
+                             f"array, shape ({len(x)},); it returned shape {y.shape}")
+        return y
+
+    fa, fb = (evaluate(x) for x in (a, b))
+    fab = np.stack([evaluate(np.where(np.arange(d) == i, b, a)) for i in range(d)])
     y = np.concatenate([fa, fb, fab.ravel()])
     if not np.all(np.isfinite(y)):
         raise ValueError("some model evaluations are not finite")

@@ -367,6 +367,13 @@ def test_predict_s_options_take_numpy_s_dtypes_and_refuse_a_field_list():
     a = hipjax.predict(one_row(), dtype=np.float32)
     b = hipjax.predict(one_row(), dtype="float32")
     pd.testing.assert_frame_equal(a, b)
+    # ... and a custom pad's float32 caveat comes with either spelling (the
+    # type lost it: the check compared with the string)
+    pad = one_row().assign(protector="custom", protector_thickness_m=0.015,
+                           protector_stiffness_N_per_m=2e5)
+    for dtype in (np.float32, "float32"):
+        assert "float32 with a custom protector: the peak may be off by up to 0.5 %" in \
+            hipjax.predict(pad, dtype=dtype).warnings[0]
     for bad in ("velocity_m_s", ["velocity_m_s"]):
         with pytest.raises(ValueError, match="must be True or False"):
             hipjax.predict(one_row(), gradients=bad)

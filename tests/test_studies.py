@@ -870,3 +870,60 @@ def test_population_arguments_are_checked_before_the_run():
         population.cohort(10, fall="walk")
     with pytest.warns(population.StudyWarning, match="floor column is replaced"):
         population.peaks_by_floor(cohort.assign(floor="soft"), ["rigid"], progress=False)
+
+
+def test_the_study_functions_refuse_what_they_would_get_wrong():
+    c = population.cohort(4, seed=3)
+    # two custom floors under one label: the second's row and peaks replaced
+    # the first's (both rows said 5e5 N/m, 0.02 m)
+    with pytest.raises(ValueError, match=r"floors: \['custom'\] given more than once"):
+        population.peaks_by_floor(c, [("custom", {"floor_stiffness_N_per_m": 5e4,
+                                                  "floor_thickness_m": 0.05}),
+                                      ("custom", {"floor_stiffness_N_per_m": 5e5,
+                                                  "floor_thickness_m": 0.02})])
+    with pytest.raises(ValueError, match=r"protectors: \['hipsaver'\] given more than once"):
+        population.peaks_by_floor(c, ["rigid"], protectors=["Hipsaver", "hipsaver"])
+    # a start outside the bounds was returned as the design (steps=0), a
+    # negative one as NaN beside a normal-looking peak
+    for kwargs, match in ((dict(start=(1e6, 0.3), steps=0), "start's stiffness 1e.06 is "
+                           r"outside its bounds \[20000, 500000\]"),
+                          (dict(start=(-1.0, 0.05)), "start's stiffness -1 is outside"),
+                          (dict(learning_rate=np.nan), "learning_rate nan must be"),
+                          (dict(steps=True), "steps True must be a whole number"),
+                          (dict(thickness_bounds=(0.01, 0.05, 0.1)), "must be two numbers")):
+        with pytest.raises(ValueError, match=match):
+            population.floor_design(c, progress=False, **kwargs)
+    for kwargs, match in ((dict(steps=0), "steps 0 must be a whole number of at least 1"),
+                          (dict(grid=3), r"grid 3 must be \(n_thickness, n_stiffness\)"),
+                          (dict(start=(0.05, 5e5)), "start's thickness 0.05 is outside")):
+        with pytest.raises(ValueError, match=match):
+            population.protector_design(c, progress=False, **kwargs)
+    # a negative mass in a cohort's spec gave BMI-15 bodies (the clip)
+    spec = {"M": {"height_m": (1.75, 0.07), "mass_kg": -70.0},
+            "F": {"height_m": (1.62, 0.06), "mass_kg": 60.0}}
+    with pytest.raises(ValueError, match=r"spec\['M'\]\['mass_kg'\] -70 must be a mass"):
+        population.cohort(3, spec=spec)
+    with pytest.raises(ValueError, match=r"spec\['F'\] must give height_m"):
+        population.cohort(3, spec={"M": DEFAULT_M})
+    # peaks of another cohort's length
+    with pytest.raises(ValueError, match="the peaks of 'rigid' are 3 for a frame of 4 rows"):
+        population.risk_frame(c, {"rigid": np.full(3, 3000.0)})
+    # sobol.indices with a function of one's own: the distributions are checked
+    # as peak_force_indices checks them, and f must give one number per row
+    with pytest.raises(ValueError, match="lognormal needs a median > 0"):
+        sobol.indices(lambda x: x[:, 0], {"a": ("lognormal", -1.0, 0.5)}, 16)
+    with pytest.raises(ValueError, match="uniform needs low < high"):
+        sobol.indices(lambda x: x[:, 0], {"a": ("uniform", 1.0, 1.0)}, 16)
+    with pytest.raises(ValueError, match=r"it returned shape \(16, 1\)"):
+        sobol.indices(lambda x: x[:, :1], {"a": ("uniform", 0.0, 1.0)}, 16)
+
+
+DEFAULT_M = population.DEFAULT_COHORT["M"]
+
+
+def test_a_design_says_the_cohort_s_floor_column_is_not_used():
+    # floor_design and protector_design ran a frame's `floor` column on the
+    # designed (or given) floor without a word, where peaks_by_floor warns
+    c = population.cohort(4, seed=3).assign(floor="soft")
+    with pytest.warns(population.StudyWarning, match="its floor column is not used"):
+        population.floor_design(c, steps=0, progress=False)
