@@ -34,7 +34,15 @@ def test_the_explorer_s_sliders_redraw_the_subject(monkeypatch):
     assert float(out.height_m) == pytest.approx(1.80) and out.floor == "soft"
     # The redrawn peak is predict's for the same subject (the explorer adds
     # gradients=True, which leaves the peak as it is: 1e-12).
-    expected = hipjax.predict(pd.DataFrame([{"sex": "F", "height_m": 1.80, "mass_kg": 65.0,
-                                             "fall": "jackknife", "floor": "soft"}]))
+    subject = pd.DataFrame([{"sex": "F", "height_m": 1.80, "mass_kg": 65.0,
+                             "fall": "jackknife", "floor": "soft"}])
+    # under the recommended set by default (its tissue stops at its thickness:
+    # lau2022's default subject was flagged past it, and users learnt to ignore it)
+    expected = hipjax.predict(subject, parameter_set="hipjax-calibrated")
     assert float(out.peak_force_N) == pytest.approx(float(expected.peak_force_N[0]), rel=1e-12)
+    assert "exceeds the tissue thickness" not in out.warnings
+    controls["parameter_set"].value = "lau2022"
+    expected = hipjax.predict(subject)
+    assert float(ns["last"]["out"].peak_force_N) == pytest.approx(
+        float(expected.peak_force_N[0]), rel=1e-12)
     assert os.environ.get("HIPJAX_HEADLESS") is None
