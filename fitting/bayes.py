@@ -728,6 +728,26 @@ def collapsed_error(cal, sigma_model) -> str | None:
             "are not to be trusted; give those rows their sd (or a range)")
 
 
+def mode_error_caveat(cal, sigma_model) -> str | None:
+    """A warning for a posterior-mode fit where rows have no sd of their own:
+    their error is sigma_model, fitted with the coefficients. At the mode a
+    scale held by few residuals sits low (the mode of a variance from n
+    residuals and p fitted coefficients is near RSS / n, its unbiased value
+    RSS / (n - p)), so the Laplace intervals come out narrower than the
+    posterior's; None where every row has its sd."""
+    bare = int(np.sum(np.asarray(cal.scale) == 0))
+    if not bare:
+        return None
+    n, p = int(cal.n_targets), len(cal.names)
+    ratio = np.sqrt(max(n - p, 0) / n)
+    return (f"{bare} of {n} measurements have no sd: their error is the model error "
+            f"sigma_model, here {float(sigma_model):.3g}, fitted at the posterior mode with "
+            f"the {p} coefficients; with {n} measurements a scale's mode sits low (about "
+            f"{ratio:.2f} of its unbiased value, sqrt((n - p) / n)), so the Laplace "
+            "intervals are too narrow: give those rows their sd (or a range), or sample the "
+            "posterior (--method nuts)")
+
+
 def sample(cal, *, chains=4, draws=1000, warmup=500, seed=0, progress=False,
            target_accept=0.9, dense_mass=False, max_tree_depth=6, workers=1,
            chain_method="vectorized"):

@@ -60,14 +60,15 @@ MAX_PEAK_N = 1e5  # a measured peak force above this is refused (units)
 # ms, a thickness in mm), and is refused with the unit it should be in. The
 # limits are hipjax's, wide of any measurement in data/experiments.csv: a
 # hip's peak is hundreds of N to about 10 kN (cadaver rigs), an effective
-# stiffness 10-500 kN/m (predict's tissue range is 100 N/m to 1e7 N/m), a
+# stiffness 10-500 kN/m (the floor, 1 kN/m, is ten times below the softest
+# measured; 150 typed in kN/m was fitted as 150 N/m, "converged"), a
 # time to peak 5-100 ms, a trochanteric soft tissue 5-150 mm, a fall 1-6 m/s,
 # an effective mass 5-100 kg.
 # (low, high, unit, the unit a value below low is likely in, the one above
 # high is; None: no such slip, the value itself is to be checked)
 PLAUSIBLE = {"peak_force": (50.0, MAX_PEAK_N, "N", "kN", None),
-             "secant_stiffness": (100.0, 1e8, "N/m", "kN/m", None),
-             "energy_stiffness": (100.0, 1e8, "N/m", "kN/m", None),
+             "secant_stiffness": (1e3, 1e8, "N/m", "kN/m", None),
+             "energy_stiffness": (1e3, 1e8, "N/m", "kN/m", None),
              "time_to_peak": (1e-4, 1.0, "s", None, "ms"),
              "soft_tissue_thickness": (1e-4, 0.5, "m", None, "mm"),
              "impact_velocity": (0.01, 20.0, "m/s", None, "cm/s or km/h"),
@@ -77,6 +78,16 @@ FALL_PROTOCOL = {"pointmass": "pelvis_release", "jackknife": "standing_fall",
 PROTOCOL_FALL = {"pelvis_release": "pointmass", "standing_fall": "jackknife",
                  "cadaver_rig": "given", "drop_tower": "given", "video_fall": "video",
                  "other": "jackknife"}
+# The falls that simulate each protocol (a given fall: its measured velocity
+# and mass, for any); a row whose fall is none of them is warned of. 'other'
+# takes any fall.
+PROTOCOL_FALLS_ALLOWED = {"pelvis_release": ("pointmass", "given"),
+                          "standing_fall": ("jackknife", "video", "given"),
+                          "video_fall": ("video", "given"),
+                          # Lau et al.'s Table 3 runs Fleps et al.'s rig as a
+                          # jack-knife fall of the specimen's body
+                          "cadaver_rig": ("given", "pointmass", "jackknife"),
+                          "drop_tower": ("given", "pointmass")}
 # Columns a row may carry beside these: predict's inputs (they pass to the
 # simulation) and labels.
 KNOWN = {c[0] for c in COLUMNS} | {"case_id", "n", "low", "high", "unit", "assumption",
@@ -218,6 +229,16 @@ def read(path_or_frame, *, source=None):
         if p not in PROTOCOL_FALL:
             raise InputError(f"protocol '{p}' must be one of {list(PROTOCOL_FALL)}",
                              source=source, row=i + 1, column="protocol")
+    both = (fall != "") & (text("protocol", "") != "")
+    clash = [i for i, (f, p) in enumerate(zip(fall, protocol))
+             if both.iloc[i] and f not in PROTOCOL_FALLS_ALLOWED.get(p, (f,))]
+    if clash:
+        i = clash[0]
+        warnings.warn(f"{source}: row(s) {[j + 1 for j in clash][:10]}: protocol "
+                      f"'{protocol.iloc[i]}' with fall '{fall.iloc[i]}': the fall is what is "
+                      f"simulated (a {protocol.iloc[i]} is usually "
+                      f"{' or '.join(PROTOCOL_FALLS_ALLOWED[protocol.iloc[i]])}); is one of "
+                      "them wrong?", stacklevel=2)
     fall = fall.where(fall != "", protocol.map(PROTOCOL_FALL))
     male = number("male_fraction")
     if "sex" in frame:

@@ -14,7 +14,10 @@ def intervals(problem, result, level=0.95):
 
     Cov(z) = s^2 (J^T W J)^-1 in the fitted (transformed) coordinates, with
     s^2 = sum w r^2 / (n - p), n the distinct cases (distinct_cases); an
-    interval z +- q sd, q the normal quantile of the level, maps back through
+    interval z +- q sd, q the Student t quantile of the level with n - p
+    degrees of freedom (s^2 is estimated from the residuals: at 6 degrees of
+    freedom the quantile is 2.45, where the normal's 1.96 is a fifth
+    narrower), maps back through
     the transform (so log-fitted parameters get multiplicative intervals),
     within the parameter's bounds. A parameter the cases cannot identify gets
     an infinite interval.
@@ -23,7 +26,7 @@ def intervals(problem, result, level=0.95):
     """
     if not 0 < level < 1:
         raise ValueError(f"level {level} must be in (0, 1)")
-    q = NormalDist().inv_cdf(0.5 + level / 2)
+    q = quantile(problem, level)
     z = np.asarray(result.z)
     j = np.asarray(problem.jacobian(z))
     w = np.asarray(problem.targets.weight)
@@ -45,6 +48,18 @@ def intervals(problem, result, level=0.95):
     return out, cov
 
 
+def quantile(problem, level):
+    """The two-sided quantile of `level` for an interval whose scale s is
+    estimated from n - p degrees of freedom (Student t; the normal's where
+    there are none, when s^2 is NaN and the interval with it)."""
+    dof = distinct_cases(problem) - len(problem.specs)
+    if dof <= 0:
+        return NormalDist().inv_cdf(0.5 + level / 2)
+    from scipy.stats import t
+
+    return float(t.ppf(0.5 + level / 2, dof))
+
+
 def residual_variance(problem, z):
     """s^2 = sum w r^2 / (n - p) at z, n the distinct cases (a case given
     twice, the same inputs and target, is one measurement: it would halve the
@@ -58,8 +73,8 @@ def residual_variance(problem, z):
 def other_minima(problem, result, ci, level=0.95):
     """Warnings for starts that ended as well as the best one, within what
     the intervals' own level admits (a loss at most q^2 s^2 / 2 above the
-    best: the loss is half the weighted sum of squares, q the normal
-    quantile), at a point outside the best's intervals: the data then hold
+    best: the loss is half the weighted sum of squares, q the intervals'
+    own Student t quantile), at a point outside the best's intervals: the data then hold
     more than one minimum, and intervals from the curvature at one of them
     understate the uncertainty."""
     if len(result.start_points) < 2:
@@ -67,7 +82,7 @@ def other_minima(problem, result, ci, level=0.95):
     s2 = residual_variance(problem, result.z)
     if not np.isfinite(s2):
         return []
-    q = NormalDist().inv_cdf(0.5 + level / 2)
+    q = quantile(problem, level)
     admitted = 0.5 * q**2 * s2
     notes = []
     gradients = result.start_gradients or [None] * len(result.starts)

@@ -307,6 +307,8 @@ def test_a_measured_peak_far_past_any_hip_s_is_refused_by_the_fit():
     # release stiffness in kN/m, a time in ms, a thickness in mm.
     for quantity, value, unit in (("peak_force", 1.15, "in N \\(not kN\\)"),
                                   ("secant_stiffness", 35.0, "in N/m \\(not kN/m\\)"),
+                                  # (150 and 200 kN/m were fitted as N/m, "converged")
+                                  ("secant_stiffness", 200.0, "in N/m \\(not kN/m\\)"),
                                   ("time_to_peak", 25.0, "in s \\(not ms\\)"),
                                   ("soft_tissue_thickness", 40.0, "in m \\(not mm\\)")):
         with pytest.raises(hipjax.InputError, match=unit):

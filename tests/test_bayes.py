@@ -139,6 +139,24 @@ def test_a_map_fit_without_a_mode_is_not_converged(rigid):
     assert real.converged and bayes.collapsed_error(rigid, real.values["sigma_model"]) is None
 
 
+def test_a_map_fit_with_rows_without_an_sd_says_its_intervals_are_too_narrow(rigid):
+    # Rows without an sd take sigma_model, fitted at the mode; with few rows
+    # the mode of a scale sits low (six pelvis-release drops without sds gave
+    # sigma_model 0.0096 and tight intervals, with no word). The caveat gives
+    # sqrt((n - p) / n) (by hand: n rows, p coefficients).
+    import dataclasses
+
+    bare = dataclasses.replace(rigid, scale=np.zeros(rigid.n_targets))
+    n, p = rigid.n_targets, len(rigid.names)
+    text = bayes.mode_error_caveat(bare, 0.02)
+    assert text.startswith(f"{n} of {n} measurements have no sd")
+    assert f"about {np.sqrt((n - p) / n):.2f} of its unbiased value" in text
+    one = dataclasses.replace(rigid, scale=np.where(np.arange(n) == 0, 0.0, 0.05))
+    assert bayes.mode_error_caveat(one, 0.02).startswith(f"1 of {n} measurements")
+    assert bayes.mode_error_caveat(dataclasses.replace(rigid, scale=np.full(n, 0.05)),
+                                   0.02) is None
+
+
 def _draws_file(path, base, rows):
     """A fit result with given draws, written out without fitting.bayes."""
     draws = {k: [r[k] for r in rows] for k in rows[0]}
@@ -482,3 +500,30 @@ def test_theta_of_the_wrong_length_or_a_missing_value_is_refused(rigid):
     with pytest.raises(hipjax.InputError, match="row 4, column 'value': the measured value is "
                                                 "missing"):
         bayes.prepare(targets)
+
+
+def test_a_posterior_fit_names_bmi_outliers_and_reports_only_the_scales_its_data_inform():
+    # least squares said so; map and nuts did not (predict flags such rows)
+    import warnings
+
+    from fitting import experiments
+    from fitting.cli.bayes import _warnings
+
+    frame = pd.DataFrame({"target_id": ["s0", "s1", "s2"], "study": "lab",
+                          "sex": ["F", "M", "M"], "height_m": [1.2, 1.8, 1.8],
+                          "mass_kg": [102.4, 48.0, 80.0], "fall": "pointmass",
+                          "drop_height_m": 0.05, "floor": "rigid",
+                          "quantity": "peak_force", "value": [1500.0, 1000.0, 1300.0],
+                          "sd": 100.0})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no provenance columns
+        cal = bayes.prepare(experiments.read(frame))
+    said = _warnings(cal, None, np.full(cal.design.weights.shape[1], 0.01))
+    # BMI 102.4 / 1.2^2 = 71.1 and 48 / 1.8^2 = 14.8, by hand
+    assert "target(s) s0 (71.1), s1 (14.8): a BMI outside 17-38" in " ".join(said)
+    # one study, no attenuation: tau and sigma_attenuation are their priors'
+    # (tau's 0.2 was reported as a result)
+    from fitting.cli.bayes import informed_scales
+
+    scales = {"sigma_model": 0.1, "sigma_attenuation": 5.0, "tau": 0.2}
+    assert informed_scales(cal, scales) == {"sigma_model": 0.1}

@@ -126,3 +126,29 @@ def test_the_columns_job_prints_the_table_docs_experiments_shows(capsys):
     assert printed.startswith("| column | unit | required | default | meaning |")
     doc = (Path(__file__).resolve().parents[1] / "docs" / "experiments.md").read_text()
     assert printed.strip() in doc
+
+
+def test_a_protocol_its_fall_contradicts_is_warned_of():
+    # protocol standing_fall with fall pointmass ran as the pointmass drop
+    # without a word (the fall is what is simulated)
+    import warnings
+
+    import pandas as pd
+    import pytest
+
+    from fitting import experiments
+
+    rows = pd.DataFrame({"target_id": ["a", "b"], "study": "x", "sex": "F", "height_m": 1.6,
+                         "mass_kg": 60.0, "fall": ["pointmass", "jackknife"],
+                         "drop_height_m": [0.05, None], "protocol": "standing_fall",
+                         "floor": "rigid", "quantity": "peak_force", "value": 1200.0,
+                         "sd": 100.0, "source": "s", "location": "l", "doi": "d",
+                         "obtained": "reported"})
+    with pytest.warns(UserWarning, match=r"row\(s\) \[1\]: protocol 'standing_fall' with "
+                                         r"fall 'pointmass'"):
+        experiments.read(rows)
+    # the shipped targets (Fleps et al.'s rig as Lau et al.'s jack-knife) say nothing
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        experiments.read(pd.read_csv(experiments.__file__.rsplit("/", 2)[0]
+                                     + "/data/calibration_targets.csv"))

@@ -605,7 +605,9 @@ def test_a_second_minimum_as_good_as_the_fit_s_unidentifies_it():
     # 95 % intervals, is a second minimum the data cannot tell from the first.
     # Residuals z^2 - a_i have minima at z = +1 and -1 with the same loss;
     # s^2 = sum r^2 / (4 - 1) = 0.025 / 3, and the intervals admit a loss up
-    # to 1.96^2 s^2 / 2 = 0.0160 above the best (by hand, not from the code).
+    # to q^2 s^2 / 2 = 0.0422 above the best, q = 3.1824 the 97.5 % quantile of
+    # Student's t with 3 degrees of freedom (by hand, the quantile from tables
+    # and scipy.stats.t.ppf; not from the code).
     import types
 
     from fitting.optimize import FitResult
@@ -632,7 +634,7 @@ def test_a_second_minimum_as_good_as_the_fit_s_unidentifies_it():
                          start_gradients=gradients or [1e-9] * len(starts))
 
     ci, _ = intervals(problem, result())
-    assert ci["k"][0] == pytest.approx(1 - 1.96 * np.sqrt(0.025 / 3 / 16), rel=1e-3)
+    assert ci["k"][0] == pytest.approx(1 - 3.1824 * np.sqrt(0.025 / 3 / 16), rel=1e-4)
     assert identification(problem, result(), ci) == (True, [])
     # the same minimum reached twice is one minimum
     assert identification(problem, result((best, 1.0 + 1e-4)), ci)[0]
@@ -640,8 +642,8 @@ def test_a_second_minimum_as_good_as_the_fit_s_unidentifies_it():
     assert not identified and len(notes) == 1
     assert "start 2 ended at another minimum" in notes[0] and "k -1 (fitted 1)" in notes[0]
     # a loss just within, and just past, what the intervals admit
-    assert not identification(problem, result((best + 0.0159, -1.0)), ci)[0]
-    assert identification(problem, result((best + 0.0161, -1.0)), ci)[0]
+    assert not identification(problem, result((best + 0.0421, -1.0)), ci)[0]
+    assert identification(problem, result((best + 0.0423, -1.0)), ci)[0]
     # a start stopped where the gradient is exactly 0 is on a plateau (a peak
     # that does not depend on the parameter there), said as such
     notes = identification(problem, result((best, -1.0), gradients=[1e-9, 0.0]), ci)[1]

@@ -95,9 +95,7 @@ def run(args):
         cov = np.atleast_2d(np.cov(draws, rowvar=False))
         lows, highs = np.quantile(draws, [0.025, 0.975], axis=0)
         scales = {k: float(np.median(post.flat(k))) for k in _SCALES if k in post.samples}
-    if not (cal.targets["quantity"] == "attenuation").any():
-        # no attenuation to scale: its scale is its prior's, not a result
-        scales.pop("sigma_attenuation", None)
+    scales = informed_scales(cal, scales)
     fitted_set = bayes.parameter_set_at(cal, theta, f"{base.name}+fit")
     identified, notes = _identified(cal, sd, cov)
     fitted = _native(fitted_set, base, cal)
@@ -124,6 +122,9 @@ def run(args):
         if collapsed:
             unsettled.append(collapsed)
         converged = not unsettled
+        caveat = None if collapsed else bayes.mode_error_caveat(cal, values["sigma_model"])
+        if caveat:
+            notes.append(caveat)
         print(f"converged: {converged}" + ("" if converged else " (the warnings say why)"))
     else:
         # Whether the draws can be trusted as a posterior (the sampler's
@@ -175,6 +176,18 @@ def run(args):
 
 
 _SCALES = ("sigma_model", "sigma_attenuation", "sigma_input", "tau")
+
+
+def informed_scales(cal, scales):
+    """The error scales the measurements inform: without an attenuation its
+    scale is its prior's, and with one study the set-up effects' tau is (the
+    effects sum to zero: one study's is 0), not results to report."""
+    scales = dict(scales)
+    if not (cal.targets["quantity"] == "attenuation").any():
+        scales.pop("sigma_attenuation", None)
+    if len(cal.studies) < 2:
+        scales.pop("tau", None)
+    return scales
 
 
 def laplace_cov(cal, unconstrained, h=1e-4):
@@ -342,6 +355,21 @@ def _warnings(cal, post, time_to_peak):
         ids = cal.targets["target_id"].iloc[np.flatnonzero(repeated)].tolist()
         out.append(f"target(s) {ids} repeat an earlier row's inputs and measured value: the "
                    "likelihood counts each as a second measurement; drop it if it is a copy")
+    # a BMI the regressions were not made for (predict flags it; lsq says it)
+    from hipjax import frame as _hframe
+
+    t = cal.targets
+    if {"height_m", "mass_kg"} <= set(t.columns):
+        with np.errstate(invalid="ignore"):
+            bmi = pd.to_numeric(t["mass_kg"], errors="coerce") / pd.to_numeric(
+                t["height_m"], errors="coerce") ** 2
+        lo, hi = _hframe.BMI_RANGE
+        outside = np.flatnonzero(((bmi < lo) | (bmi > hi)).to_numpy())
+        if outside.size:
+            shown = ", ".join(f"{t['target_id'].iloc[i]} ({bmi.iloc[i]:.1f})"
+                              for i in outside[:10])
+            out.append(f"target(s) {shown}: a BMI outside {lo:g}-{hi:g}, the Table 1 "
+                       "regressions' range (predict flags such rows)")
     free = len(cal.names)
     if free >= cal.n_targets:
         out.append(f"{free} physical coefficients for {cal.n_targets} targets: the priors "
