@@ -432,8 +432,10 @@ def test_a_cohort_and_an_end_time_out_of_range_are_refused():
     for n in (-1, 2.5, True):
         with pytest.raises(ValueError, match="must be a whole number >= 0"):
             population.cohort(n)
-    with pytest.raises(ValueError, match=r"male_fraction 2 must be in \[0, 1\]"):
-        population.cohort(10, male_fraction=2)
+    for bad in (2, True, "0.5"):
+        # (True ran as all men, "0.5" raised a bare TypeError)
+        with pytest.raises(ValueError, match=r"male_fraction .* must be a number in \[0, 1\]"):
+            population.cohort(10, male_fraction=bad)
     assert len(population.cohort(np.int64(3))) == 3
     one = {"sex": "F", "height_m": 1.6, "mass_kg": 60.0}
     for t_end in (-1.0, 0.0, float("nan")):
