@@ -391,8 +391,9 @@ def floor_design(frame, *, stiffness_bounds=(20e3, 500e3), thickness_bounds=(0.0
     (_open_gain), is at most OPEN_GAIN, 1 %), open_gain, history
     (the Lagrangian by step); and `score` and `deflection`, the peak and the
     largest deflection fraction as functions of log(stiffness, thickness).
-    progress: a line on stderr every 10 % of the steps (None: on a terminal
-    only).
+    progress: a line on stderr after the first step (with what all the steps
+    would take at its rate), then every 10 % of the steps and at least every
+    PROGRESS_SECONDS (None: on a terminal only).
     source: the frame's name in its errors and warnings (a file's path, say).
     """
     frame = _frame.as_frame(frame)
