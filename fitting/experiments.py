@@ -61,7 +61,7 @@ MAX_PEAK_N = 1e5  # a measured peak force above this is refused (units)
 # limits are hipjax's, wide of any measurement in data/experiments.csv: a
 # hip's peak is hundreds of N to about 10 kN (cadaver rigs), an effective
 # stiffness 10-500 kN/m (the floor, 1 kN/m, is ten times below the softest
-# measured; 150 typed in kN/m was fitted as 150 N/m, "converged"), a
+# measured, so that a stiffness typed in kN/m is caught), a
 # time to peak 5-100 ms, a trochanteric soft tissue 5-150 mm, a fall 1-6 m/s,
 # an effective mass 5-100 kg.
 # (low, high, unit, the unit a value below low is likely in, the one above

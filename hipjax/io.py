@@ -224,7 +224,7 @@ def records(frame):
     """A DataFrame's rows as a list of dicts of plain Python values, for
     json.dumps: floats at full precision (Python's shortest repr that reads
     back to the same double; pandas' to_json keeps 10 decimal places, so a
-    fracture probability of 1.018e-09 was written 0.000000001), NaN as None
+    fracture probability of 1.018e-09 would be written 0.000000001), NaN as None
     (JSON's null), NumPy integers and booleans as Python's."""
     import math
 

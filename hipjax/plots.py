@@ -7,7 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 # A title longer than this many characters is wrapped onto further lines (the
-# figures are 6.4 in wide; a longer line ran off the figure's edge).
+# figures are 6.4 in wide; a longer line would run off the figure's edge).
 TITLE_WIDTH = 64
 
 

@@ -69,8 +69,8 @@ def cohort(n, *, male_fraction=0.5, seed=0, fall="jackknife", spec=None):
 def _check_spec(spec):
     """A cohort spec as DEFAULT_COHORT's: for each of M and F, height_m (mean,
     SD) in m with the mean in 1.3-2.1 and SD >= 0, and mass_kg > 0 (the median
-    body's); ValueError naming the entry otherwise (a negative mass gave BMI
-    15 bodies, clipped, without a word)."""
+    body's); ValueError naming the entry otherwise (a negative mass would
+    give bodies at the BMI clip's 15, without a word)."""
     example = "{'M': {'height_m': (1.757, 0.07), 'mass_kg': 88.8}, 'F': {...}}"
     for s in ("M", "F"):
         entry = spec.get(s) if isinstance(spec, dict) else None
@@ -232,8 +232,9 @@ def _bounds(bounds, name, unit):
 
 def _check_run(steps, learning_rate, start, bounds, names, minimum_steps):
     """The optimiser's settings: whole steps >= minimum_steps, a finite
-    positive learning rate, and a start (if given) within the bounds (a start
-    outside was returned as the design with steps=0, a negative one as NaN)."""
+    positive learning rate, and a start (if given) within the bounds (one
+    outside would be returned as the design with steps=0, a negative one as
+    NaN)."""
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) \
             or steps < minimum_steps:
         raise ValueError(f"steps {steps!r} must be a whole number of at least {minimum_steps}")
