@@ -162,6 +162,9 @@ def test_cli_fit_writes_the_promised_json(tmp_path):
     # the residuals and a parity plot beside the result
     assert len(pd.read_csv(tmp_path / "fit.residuals.csv")) == 6
     assert (tmp_path / "fit.parity.png").stat().st_size > 1000
+    # what the input was told goes into the file too (stderr only, before): here,
+    # a file of one's own without provenance columns
+    assert any(w.startswith(f"{src}: no provenance columns") for w in report["warnings"])
 
 
 def test_an_unidentified_fit_says_so(tmp_path, capsys):

@@ -18,9 +18,9 @@ import pandas as pd
 import hipjax
 from hipjax import io, params as hparams
 
-from fitting import bayes, experiments
+from fitting import bayes
 from fitting import spec as _spec
-from fitting.cli.lsq import _finite, beside, write_results
+from fitting.cli.lsq import _finite, beside, read_measurements, write_results
 from fitting.uncertainty import repeated_rows
 
 # Below these the chains have not mixed or explored enough to trust an
@@ -59,11 +59,12 @@ def run(args):
     except ImportError:
         raise hipjax.InputError("--method map and nuts need numpyro: pip install "
                                 "'hipjax[bayes]'") from None
-    targets = experiments.read(args.cases)
+    targets, read_notes = read_measurements(args.cases)
     if (targets["weight"].fillna(1.0) != 1.0).any():
-        print(f"warning: --method {args.method} weighs each measurement by its sd and the "
-              "fitted error scales; the `weight` column is used by least squares only",
-              file=sys.stderr)
+        read_notes.append(f"--method {args.method} weighs each measurement by its sd and the "
+                          "fitted error scales; the `weight` column is used by least squares "
+                          "only")
+        print(f"warning: {read_notes[-1]}", file=sys.stderr)
     if args.method == "nuts":
         check_sampler_work(args.chains or 4, args.draws or 1000, args.warmup or 300,
                            len(targets))
@@ -146,6 +147,7 @@ def run(args):
         ([reused] if reused else [])
     for text in warnings_:
         print(f"warning: {text}", file=sys.stderr)
+    warnings_ = read_notes + warnings_  # (the input's were printed as it was read)
     pred = np.asarray(bayes.predict(cal, theta))
     residuals = pd.DataFrame({"target_id": cal.targets["target_id"],
                               "study": cal.targets["study"],

@@ -46,11 +46,26 @@ def write_results(report, residuals, args, parity, check=None):
         check(args.output)
 
 
+def read_measurements(path):
+    """experiments.read(path) and the texts of the warnings it gave, which
+    are warned again (printed as every warning is) and go to the result's
+    `warnings` too: a file of the fit says what its input was told."""
+    import warnings as _w
+
+    with _w.catch_warnings(record=True) as caught:
+        _w.simplefilter("always")
+        table = experiments.read(path)
+    texts = list(dict.fromkeys(str(w.message) for w in caught))
+    for w in caught:
+        _w.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return table, texts
+
+
 def run(args):
     if not args.fit:
         raise hipjax.InputError("--method lsq needs at least one --fit (stiffness, damping, "
                                 "thickness or a parameter name)")
-    table = experiments.read(args.cases)
+    table, read_notes = read_measurements(args.cases)
     cases = experiments.as_cases(table)
     params = hipjax.load_parameter_set(args.parameter_set or "lau2022")
     if args.bmi_classes:
@@ -63,8 +78,9 @@ def run(args):
     except ValueError as err:
         raise hipjax.InputError(f"--fit: {err}") from None
     if table.attrs.get("sd_given"):
-        print("warning: least squares weights rows by `weight`; the `sd` column is used by "
-              "--method map and nuts only", file=sys.stderr)
+        read_notes.append("least squares weights rows by `weight`; the `sd` column is used by "
+                          "--method map and nuts only")
+        print(f"warning: {read_notes[-1]}", file=sys.stderr)
     try:
         problem = Problem(cases, params, list(args.fit), loss=args.loss or "relative",
                           target_column="target_peak_N", source=args.cases)
@@ -98,7 +114,7 @@ def run(args):
     t_peak = np.asarray(sim.time_to_peak_s)
     ids = cases["case_id"].astype(str).tolist()
     checked = _predict_check(problem, fitted, ids, args.cases)
-    warnings = notes + _warnings(names, problem, t_peak, ci, result.z, ids,
+    warnings = read_notes + notes + _warnings(names, problem, t_peak, ci, result.z, ids,
                                  refit=checked is None) + (checked or [])
     if checked and checked[0].startswith("predict refuses"):
         identified = False
@@ -116,7 +132,7 @@ def run(args):
     _print_table(names, values, ci, identified)
     print(f"converged: {bool(result.converged)}"
           + ("" if result.converged or not result.message else f" ({result.message})"))
-    for text in warnings:
+    for text in warnings[len(read_notes):]:  # (the input's were printed as it was read)
         print(f"warning: {text}", file=sys.stderr)
     report = {
         "method": "lsq",
