@@ -52,7 +52,7 @@ def quantile(problem, level):
     """The two-sided quantile of `level` for an interval whose scale s is
     estimated from n - p degrees of freedom (Student t; the normal's where
     there are none, when s^2 is NaN and the interval with it)."""
-    dof = distinct_cases(problem) - len(problem.specs)
+    dof = _dof(problem)
     if dof <= 0:
         return NormalDist().inv_cdf(0.5 + level / 2)
     from scipy.stats import t
@@ -66,8 +66,13 @@ def residual_variance(problem, z):
     residual variance of an exact fit, to a zero width); NaN when n <= p."""
     r = np.asarray(problem.residuals(z))
     w = np.asarray(problem.targets.weight)
-    dof = distinct_cases(problem) - len(problem.specs)
+    dof = _dof(problem)
     return float(np.sum(w * r**2) / dof) if dof > 0 else np.nan
+
+
+def _dof(problem):
+    """n - p: the distinct cases less the fitted parameters."""
+    return distinct_cases(problem) - len(problem.specs)
 
 
 def other_minima(problem, result, ci, level=0.95):

@@ -224,8 +224,9 @@ def records(frame):
     """A DataFrame's rows as a list of dicts of plain Python values, for
     json.dumps: floats at full precision (Python's shortest repr that reads
     back to the same double; pandas' to_json keeps 10 decimal places, so a
-    fracture probability of 1.018e-09 would be written 0.000000001), NaN as None
-    (JSON's null), NumPy integers and booleans as Python's."""
+    fracture probability of 1.018e-09 would be written 0.000000001), NaN and
+    +-inf as None (JSON's null, as pandas writes them: JSON has no infinity),
+    NumPy integers and booleans as Python's."""
     import math
 
     import numpy as np
@@ -236,7 +237,7 @@ def records(frame):
         if isinstance(value, (int, np.integer)):
             return int(value)
         if isinstance(value, (float, np.floating)):
-            return None if math.isnan(value) else float(value)
+            return float(value) if math.isfinite(value) else None
         if value is None or value is pd.NA or value is pd.NaT:
             return None
         return value

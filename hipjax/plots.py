@@ -49,9 +49,9 @@ def force_time(curves, *, title="Hip force in a sideways fall", displacements=No
         # on: above a thousandth of the curve's largest force (a padded row's
         # force from the body's motion leaves round-off once it has unloaded)
         on = f > LOADED_SHARE * f.max(initial=0.0)
-        loaded.append(t <= (float(t[on].max()) if np.any(on) else 0.0))
-        if np.any(on):
-            last = max(last, float(t[on].max()))
+        off = float(t[on].max()) if np.any(on) else 0.0
+        loaded.append(t <= off)
+        last = max(last, off)
         if peak:
             t_peak, f_peak = (float(x) for x in peak[0])
         else:
@@ -69,15 +69,15 @@ def force_time(curves, *, title="Hip force in a sideways fall", displacements=No
         styles = {"tissue": ("-", "tissue compression"), "pad": ("--", "pad compression"),
                   "floor": (":", "floor deflection")}
         for key, (style, name) in styles.items():
-            if not any(np.any(np.asarray(d.get(key, 0.0)) != 0) for d in displacements):
-                continue
-            for (_, t, *_), d, colour, on in zip(curves, displacements, colours, loaded):
-                if key in d and np.any(np.asarray(d[key]) != 0):
-                    # while the hip is loaded: after that the "compression" is
-                    # the gap of a body moving away
-                    low.plot(1e3 * np.asarray(t)[on], 1e3 * np.asarray(d[key])[on], style,
-                             color=colour, lw=1.2)
-            low.plot([], [], style, color="0.3", label=name)
+            drawn = [(t, np.asarray(d[key]), colour, on)
+                     for (_, t, *_), d, colour, on in zip(curves, displacements, colours, loaded)
+                     if key in d and np.any(np.asarray(d[key]) != 0)]
+            for t, x, colour, on in drawn:
+                # while the hip is loaded: after that the "compression" is the
+                # gap of a body moving away
+                low.plot(1e3 * np.asarray(t)[on], 1e3 * x[on], style, color=colour, lw=1.2)
+            if drawn:
+                low.plot([], [], style, color="0.3", label=name)
         low.set_ylabel("displacement while loaded (mm)")
         low.grid(alpha=0.3)
         low.legend(fontsize=8)

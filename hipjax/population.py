@@ -255,7 +255,7 @@ def _check_run(steps, learning_rate, start, bounds, names, minimum_steps):
 
 
 def _ignored_floor(frame, what, source):
-    if "floor" in getattr(frame, "columns", ()):
+    if "floor" in frame.columns:
         warnings.warn(f"{source}: its floor column is not used: {what}", StudyWarning,
                       stacklevel=3)
 

@@ -357,3 +357,19 @@ def test_a_one_subject_flag_in_the_wrong_unit_is_asked_about(capsys):
     # a BMI names both inputs (either may be the wrong one)
     assert "--height-m/--mass-kg: BMI 240.0" in refused(capsys, *base, "--height-m", "0.50001",
                                                           "--mass-kg", "60")
+
+
+def test_json_records_write_what_json_can_hold():
+    # NaN and infinities as null (pandas' to_json did; json.dumps would write
+    # Infinity, which is not JSON), every float's digits kept
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    from hipjax import io
+
+    frame = pd.DataFrame({"a": [np.inf, -np.inf, np.nan, 1.018352e-09], "b": [1, 2, 3, 4]})
+    text = json.dumps(io.records(frame), allow_nan=False)
+    assert json.loads(text) == [{"a": None, "b": 1}, {"a": None, "b": 2},
+                                {"a": None, "b": 3}, {"a": 1.018352e-09, "b": 4}]

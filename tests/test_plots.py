@@ -71,3 +71,4 @@ def test_the_displacements_are_drawn_while_the_hip_is_loaded():
     assert drawn.get_ydata().min() >= 0
     assert [x.get_text() for x in low.get_legend().get_texts()] == ["tissue compression"]
     plots.plt.close(fig)
+

@@ -303,13 +303,14 @@ def _plot(frame, out, run_options, path, curves=None):
     drawn = curves.row.nunique()
     title = f"Hip force in a sideways fall ({_model_caption(shown)})" + (
         "" if drawn == len(out) else f", the first {drawn} of {len(out)} rows")
+    rows = list(curves.groupby("row"))
     c.save_plot(plots.force_time([(label[i], g.time_s, g.force_N,
                                    (out.time_to_peak_s.iloc[i], out.peak_force_N.iloc[i]))
-                                  for i, g in curves.groupby("row")], title=title,
+                                  for i, g in rows], title=title,
                                  displacements=[{"tissue": g.compression_m,
                                                  "pad": g.protector_compression_m,
                                                  "floor": g.floor_displacement_m}
-                                                for _, g in curves.groupby("row")]),
+                                                for _, g in rows]),
                 path,
                 None if drawn == len(out) else
                 f"the curves of the first {drawn} of {len(out)} rows (--curves writes all)")
